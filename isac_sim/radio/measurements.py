@@ -1,0 +1,85 @@
+"""Radio measurements and position fixes: the inert results that flow between radio stages.
+
+Angles follow Sionna: zenith ``theta`` from local +z, azimuth ``phi`` from local +x, in the frame
+of the array that measures them. A base-station array's local frame is given by ``bs_rot``:
+its columns are the array's local x (boresight), y, z axes in world coordinates, so a world
+direction ``d`` is ``bs_rot[b].T @ d`` in the array frame.
+
+Link convention (uplink, by reciprocity from the downlink trace):
+``aoa_*`` is the angle at the **base-station array** (arrival of the UE's uplink pilot),
+``aod_*`` the angle at the **UE array** in the UE body frame (its departure).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+SPEED_OF_LIGHT = 299_792_458.0
+
+
+@dataclass(frozen=True)
+class RadioMeasurements:
+    """Per (epoch, base station) observations. Shapes ``(E,)``, ``(E, B)``, ``(B, ...)``.
+
+    Missing measurements (no path, or below the detection SNR) have ``valid=False`` and NaN in
+    every observation column; they are never zeros.
+    """
+
+    t_s: np.ndarray                 # (E,) epoch times [s]
+    bs_names: tuple[str, ...]       # (B,)
+    bs_pos_m: np.ndarray            # (B, 3) array centres, world [m]
+    bs_rot: np.ndarray              # (B, 3, 3) R_world_array
+    valid: np.ndarray               # (E, B) bool
+    toa_s: np.ndarray               # (E, B) measured time of arrival incl. clock offset [s]
+    aoa_theta_rad: np.ndarray       # (E, B) zenith at the BS array, local frame [rad]
+    aoa_phi_rad: np.ndarray         # (E, B) azimuth at the BS array, local frame [rad]
+    aod_theta_rad: np.ndarray       # (E, B) zenith at the UE array, body frame [rad]
+    aod_phi_rad: np.ndarray         # (E, B) azimuth at the UE array, body frame [rad]
+    std_toa_s: np.ndarray           # (E, B) [s]
+    std_aoa_theta_rad: np.ndarray   # (E, B) [rad]
+    std_aoa_phi_rad: np.ndarray     # (E, B) [rad]
+    corr_aoa: np.ndarray            # (E, B) correlation coefficient of the (theta, phi) errors
+    std_aod_theta_rad: np.ndarray   # (E, B) [rad]
+    std_aod_phi_rad: np.ndarray     # (E, B) [rad]
+    corr_aod: np.ndarray            # (E, B)
+    snr_db: np.ndarray              # (E, B) post-processing SNR of the first path [dB]
+    # ---- truth from the ray tracer, for scoring only (never used by estimators)
+    los: np.ndarray                 # (E, B) bool: first path is the line of sight
+    clock_offset_s: np.ndarray      # (E,) UE clock offset added to every ToA [s]
+    bias_m: np.ndarray              # (E, B) c * (true first-path delay) - geometric distance [m]
+
+    @property
+    def num_epochs(self) -> int:
+        return self.t_s.shape[0]
+
+    @property
+    def num_bs(self) -> int:
+        return len(self.bs_names)
+
+    def subset_epochs(self, idx) -> "RadioMeasurements":
+        """Return the measurements at epochs ``idx`` (index array or boolean mask)."""
+        kw = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("bs_names", "bs_pos_m", "bs_rot"):
+                kw[f.name] = v
+            else:
+                kw[f.name] = v[idx]
+        return RadioMeasurements(**kw)
+
+
+@dataclass(frozen=True)
+class PositionFixes:
+    """Radio-only position estimates per epoch. NaN rows where no fix was possible."""
+
+    t_s: np.ndarray        # (E,)
+    pos_m: np.ndarray      # (E, 3) estimated position [m]; z is the known height when not solved
+    cov_m2: np.ndarray     # (E, 3, 3) covariance [m^2]; zero row/col for a known z
+    valid: np.ndarray      # (E,) bool
+    num_bs: np.ndarray     # (E,) int, base stations used after outlier rejection
+    rejected: np.ndarray   # (E, B) bool, links rejected as outliers (NLOS suspects)
+    clock_bias_s: np.ndarray  # (E,) estimated clock bias (NaN when not estimated) [s]
+    chi2: np.ndarray       # (E,) weighted residual sum of squares at the solution
+    dof: np.ndarray        # (E,) int, measurements minus unknowns
