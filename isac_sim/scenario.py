@@ -57,13 +57,16 @@ class ProceduralScene(Strict):
         for key in ("building_height_m", "lot_width_m"):
             lo, hi = getattr(self, key)
             if lo > hi:
-                raise ValueError(f"{key}: lower bound {lo} exceeds upper bound {hi}")
+                raise ValueError(f"{key}: lower bound {lo} exceeds upper bound {hi} "
+                                 "(fix: write [low, high])")
         if self.lot_width_m[0] > min(self.block_size_m):
-            raise ValueError("lot_width_m: smallest lot is wider than a block")
+            raise ValueError("lot_width_m: smallest lot is wider than a block "
+                             "(fix: lower lot_width_m or enlarge block_size_m)")
         if 2 * self.sidewalk_m >= min(self.block_size_m):
-            raise ValueError("sidewalk_m: pavements leave no room for buildings")
+            raise ValueError("sidewalk_m: pavements leave no room for buildings "
+                             "(fix: narrow the sidewalk or enlarge block_size_m)")
         if not self.facade_materials:
-            raise ValueError("facade_materials: give at least one material")
+            raise ValueError("facade_materials: empty (fix: give at least one material)")
         return self
 
 
@@ -172,6 +175,13 @@ class MeasurementConfig(Strict):
     """Floor on the angle standard deviations [rad] (array calibration limits)."""
 
 
+class MaterialOverride(Strict):
+    """User-given radio parameters of a material (replace the built-in table at every carrier)."""
+
+    relative_permittivity: Annotated[float, Field(ge=1)]
+    conductivity_s_per_m: NonNegFloat
+
+
 class RadioConfig(Strict):
     frequency_hz: Annotated[float, Field(gt=1e8, le=1e13)] = 28.0e9
     bandwidth_hz: Annotated[float, Field(gt=0)] = 400.0e6
@@ -188,6 +198,8 @@ class RadioConfig(Strict):
     ue_array: ArrayConfig = ArrayConfig()
     base_stations: list[BaseStation] = Field(min_length=1)
     measurement: MeasurementConfig = MeasurementConfig()
+    materials: dict[str, MaterialOverride] = {}
+    """Per-material (ε', σ) overrides by ITU name, e.g. for carriers outside the built-in data."""
 
     @field_validator("base_stations")
     @classmethod
@@ -195,13 +207,15 @@ class RadioConfig(Strict):
         names = [b.name for b in v]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
-            raise ValueError(f"base station names must be unique, repeated: {sorted(dup)}")
+            raise ValueError(f"base station names must be unique, repeated: {sorted(dup)} "
+                             "(fix: give every base station its own name)")
         return v
 
     @model_validator(mode="after")
     def _grid(self):
         if self.bandwidth_hz > 0.5 * self.frequency_hz:
-            raise ValueError("bandwidth_hz: more than half the carrier frequency")
+            raise ValueError("bandwidth_hz: more than half the carrier frequency "
+                             "(fix: lower bandwidth_hz or raise frequency_hz)")
         return self
 
 
@@ -267,7 +281,8 @@ def _loc(loc: tuple) -> str:
         elif p in _KIND_TAGS and out.rsplit(".", 1)[-1] in ("scene", "trajectory"):
             continue  # discriminator tags add nothing for the user
         else:
-            out += ("." if out else "") + str(p)
+            p = str(p)
+            out += ("." if out else "") + (p if p.isprintable() and " " not in p else repr(p))
     return out or "<scenario>"
 
 
@@ -278,6 +293,9 @@ def _input_error(err: ValidationError, source: str) -> InputError:
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
     fix = _FIXES.get(e["type"])
+    if " (fix: " in msg:  # our validators carry their own fix
+        msg, fix = msg.split(" (fix: ", 1)
+        fix = fix.rstrip(")")
     if e["type"] == "extra_forbidden":
         msg = "unknown key"
     more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""

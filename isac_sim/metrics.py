@@ -1,0 +1,402 @@
+"""Trajectory metrics: alignment, absolute position errors and KITTI relative errors.
+
+Pure numerics on :class:`~isac_sim.poses.Trajectory` objects, except :func:`eval_traj`, the
+library function behind ``isac-sim eval-traj``, which reads the two files first.
+
+- ATE and percentiles are over the epochs where the estimate is valid, ground truth being
+  interpolated at the estimate's time stamps (:func:`associate`).
+- ``t_rel`` / ``r_rel`` follow the KITTI odometry devkit (``evaluate_odometry.cpp``) exactly,
+  see :func:`kitti_errors`.
+- Alignment (Umeyama 1991) is optional and matches evo's ``--align`` / ``--correct_scale``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from isac_sim.errors import InputError
+from isac_sim.poses import Trajectory
+
+AlignMode = Literal["none", "se3", "sim3", "scale"]
+ALIGN_MODES = ("none", "se3", "sim3", "scale")
+
+#: Segment lengths [m] of the KITTI odometry benchmark.
+KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+
+#: Keys of :func:`compare`'s result, in the order tables show them.
+METRIC_KEYS = ("ate_rmse_m", "mean_m", "p50_m", "p90_m", "p95_m", "max_m", "t_rel_pct",
+               "r_rel_deg_per_100m", "availability", "num_epochs", "path_length_m")
+
+# Estimate epochs may lie this far [s] outside ground truth's time span (float round-off of
+# k / rate_hz time stamps), no further: interpolate() would clamp them to the end poses.
+_TIME_TOL_S = 1e-6
+
+
+# --------------------------------------------------------------------------------------------
+# alignment
+
+
+def umeyama_alignment(src: np.ndarray, dst: np.ndarray, *,
+                      with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:
+    """Return ``(R (3, 3), t (3,), s)`` minimising ``sum |dst_i - (s R src_i + t)|^2``.
+
+    Umeyama, "Least-squares estimation of transformation parameters between two point
+    patterns", IEEE PAMI 13(4), 1991, eqs. 34-43. ``src, dst (N, 3)``; ``s = 1`` unless
+    ``with_scale``. Raises ``ValueError`` when the points do not fix a rotation (fewer than 3,
+    or all on one line).
+    """
+    src = np.asarray(src, dtype=float)
+    dst = np.asarray(dst, dtype=float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
+        raise ValueError(f"umeyama_alignment: src {src.shape} and dst {dst.shape}; "
+                         "want two (N, 3) arrays")
+    n = len(src)
+    if n < 3:
+        raise ValueError(f"umeyama_alignment: {n} point pairs; a 3-D alignment needs 3 or more")
+    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
+    xs, xd = src - mu_s, dst - mu_d
+    var_s = np.einsum("ij,ij->", xs, xs) / n                 # eq. 36
+    cov = xd.T @ xs / n                                      # eq. 38
+    U, d, Vt = np.linalg.svd(cov)
+    # rank(cov) >= 2 is needed for a unique rotation (eq. 39ff); relative, not evo's absolute eps
+    if not d[0] > 0 or d[1] <= 1e-12 * d[0]:
+        raise ValueError("umeyama_alignment: points are (nearly) collinear or coincident; "
+                         "the rotation about their line is not determined")
+    S = np.ones(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:             # eq. 43: keep det R = +1
+        S[2] = -1.0
+    R = (U * S) @ Vt                                         # eq. 40
+    s = float((d * S).sum() / var_s) if with_scale else 1.0  # eq. 42
+    t = mu_d - s * R @ mu_s                                  # eq. 41
+    return R, t, s
+
+
+def _check_times(gt: Trajectory, t_s: np.ndarray) -> None:
+    tg = gt.t_s[gt.valid]
+    if len(tg) == 0:
+        raise InputError("ground truth", "holds no valid pose", "pass a ground-truth trajectory")
+    out = (t_s < tg[0] - _TIME_TOL_S) | (t_s > tg[-1] + _TIME_TOL_S)
+    if out.any():
+        raise InputError("estimate time stamps",
+                         f"{int(out.sum())} of {len(t_s)} epochs (first at {float(t_s[out][0]):g} s)"
+                         f" lie outside ground truth's [{float(tg[0]):g}, {float(tg[-1]):g}] s",
+                         "put both on one clock (a KITTI file is timed k / rate_hz from the "
+                         "start: check the rate)")
+
+
+def associate(gt: Trajectory, est: Trajectory) -> tuple[Trajectory, Trajectory]:
+    """Return ``(gt_at_est, est_valid)``: the valid estimate epochs, and ground truth at their times.
+
+    Ground truth is interpolated (linear position, slerp rotation) at the estimate's time stamps,
+    so the estimate may run at any rate at or below ground truth's. Both results have
+    ``M = est.valid.sum()`` rows. Raises :class:`InputError` if an estimate epoch lies outside
+    ground truth's time span.
+    """
+    est_valid = Trajectory(est.t_s[est.valid], est.T_world_body[est.valid])
+    _check_times(gt, est_valid.t_s)
+    if len(est_valid) == 0:
+        return Trajectory(np.zeros(0), np.zeros((0, 4, 4))), est_valid
+    return gt.interpolate(est_valid.t_s), est_valid
+
+
+def align_trajectory(gt: Trajectory, est: Trajectory, *, mode: AlignMode) -> Trajectory:
+    """Return ``est`` aligned to ``gt``; same time stamps and rows, missing epochs stay missing.
+
+    The transform is fitted (Umeyama) on the positions of the valid epochs against ground truth
+    at their times (:func:`associate`) and applied to every pose, as evo does:
+
+    - ``"none"``: ``est`` unchanged;
+    - ``"se3"``: ``R_i <- R_a R_i``, ``p_i <- R_a p_i + t_a`` (evo ``--align``);
+    - ``"sim3"``: ``p_i <- s R_a p_i + t_a`` as well (evo ``--align --correct_scale``);
+    - ``"scale"``: ``p_i <- s p_i`` only, ``s`` from the Sim(3) fit, scaling about the world
+      origin (evo ``--correct_scale`` without ``--align``).
+
+    Raises :class:`InputError` for an unknown mode, or when the valid positions cannot fix the
+    transform (fewer than 3, or all on one line, e.g. a straight drive).
+    """
+    if mode not in ALIGN_MODES:
+        raise InputError("align", f"unknown alignment {mode!r}",
+                         f"use one of {', '.join(ALIGN_MODES)}")
+    if mode == "none":
+        return est
+    gt_at, est_v = associate(gt, est)
+    try:
+        R, t, s = umeyama_alignment(est_v.pos_m, gt_at.pos_m, with_scale=mode != "se3")
+    except ValueError as e:
+        raise InputError("align", f"{mode} alignment is not possible: {e}",
+                         "use --align none, or an estimate with more non-collinear epochs"
+                         ) from None
+    T = est.T_world_body.copy()
+    if mode == "scale":
+        T[:, :3, 3] *= s
+    else:
+        T[:, :3, :3] = R @ T[:, :3, :3]
+        T[:, :3, 3] = s * T[:, :3, 3] @ R.T + t
+    return Trajectory(est.t_s, T)
+
+
+# --------------------------------------------------------------------------------------------
+# absolute errors
+
+
+def position_errors(gt: Trajectory, est: Trajectory, *, keep_missing: bool = False) -> np.ndarray:
+    """Return the Euclidean position errors [m] of ``est``: ``(M,)`` at its ``M`` valid epochs.
+
+    Ground truth is interpolated at the estimate's time stamps (:func:`associate`). No alignment.
+    With ``keep_missing`` the result is ``(N,)``, one per row of ``est`` and NaN where it has no
+    estimate, ready to plot against ``est.t_s``.
+    """
+    gt_at, est_v = associate(gt, est)
+    e = np.linalg.norm(est_v.pos_m - gt_at.pos_m, axis=1)
+    if not keep_missing:
+        return e
+    out = np.full(len(est), np.nan)
+    out[est.valid] = e
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# KITTI odometry devkit
+
+
+@dataclass(frozen=True)
+class KittiErrors:
+    """KITTI devkit relative errors: the two averages and the per-segment table.
+
+    ``t_rel_pct`` [%] and ``r_rel_deg_per_100m`` [deg / 100 m] are plain means over all
+    segments, NaN when no segment fits. Per segment, ``(K,)`` arrays in the devkit's order
+    (first frame outer, length inner): ``first_frame``, ``last_frame``, ``length_m`` [m],
+    ``t_err`` [m/m], ``r_err`` [rad/m], ``speed_mps`` (the devkit's ``len / (0.1 * frames)``,
+    which assumes 10 Hz).
+    """
+
+    t_rel_pct: float
+    r_rel_deg_per_100m: float
+    first_frame: np.ndarray
+    last_frame: np.ndarray
+    length_m: np.ndarray
+    t_err: np.ndarray
+    r_err: np.ndarray
+    speed_mps: np.ndarray
+
+    def per_length(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(length_m, t_rel_pct, r_rel_deg_per_100m, num_segments)``, one per length.
+
+        Only lengths with at least one segment appear; the devkit's plots keep lengths with 3
+        or more (``num > 2.5``), a filter left to the caller.
+        """
+        L, inv, cnt = np.unique(self.length_m, return_inverse=True, return_counts=True)
+        t = np.bincount(inv, self.t_err, len(L)) / cnt * 100.0
+        r = np.bincount(inv, self.r_err, len(L)) / cnt * (180.0 / np.pi * 100.0)
+        return L, t, r, cnt
+
+
+def trajectory_distances(T: np.ndarray) -> np.ndarray:
+    """Return the cumulative path length ``(N,)`` [m] of poses ``T (N, 4, 4)``, 0 at frame 0."""
+    steps = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])[:len(T)]
+
+
+def kitti_errors(gt_T: np.ndarray, est_T: np.ndarray, *,
+                 lengths: tuple[float, ...] | np.ndarray = KITTI_LENGTHS_M,
+                 step: int = 10) -> KittiErrors:
+    """Return KITTI odometry relative errors of ``est_T`` against ``gt_T``, both ``(N, 4, 4)``.
+
+    The devkit's ``calcSequenceErrors``, vectorised: for ``first`` in ``range(0, N, step)`` and
+    each length ``L`` [m], ``last`` is the first frame whose ground-truth path distance exceeds
+    ``dist[first] + L`` (none: segment skipped);
+    ``E = inv(inv(est[first]) est[last]) @ (inv(gt[first]) gt[last])``;
+    ``t_err = |E[:3, 3]| / L``, ``r_err = acos(clip((E00 + E11 + E22 - 1) / 2, -1, 1)) / L``.
+    ``t_rel = mean(t_err) * 100`` [%], ``r_rel = mean(r_err) * 180 / pi * 100`` [deg / 100 m].
+
+    Differences from the devkit, on purpose: double precision throughout (the devkit keeps
+    distances and errors in float32); a segment counts only where ``est`` is valid (finite) at
+    both ends, so estimates may miss epochs. ``gt_T`` must be finite. Frames are matched by
+    index, so ``step`` and the devkit's speed assume the frames of the sequence (10 Hz in KITTI).
+
+    A trajectory shorter than the smallest length (100 m by default) has no segment: both
+    averages are NaN. Pass shorter ``lengths`` for short runs.
+    """
+    gt_T = np.asarray(gt_T, dtype=float)
+    est_T = np.asarray(est_T, dtype=float)
+    if gt_T.ndim != 3 or gt_T.shape[1:] != (4, 4) or est_T.shape != gt_T.shape:
+        raise ValueError(f"kitti_errors: gt {gt_T.shape} and est {est_T.shape}; "
+                         "want two (N, 4, 4) arrays, frame-aligned")
+    if not np.isfinite(gt_T[:, :3, :]).all():
+        raise ValueError("kitti_errors: ground truth holds nan/inf; it must have every frame")
+    L = np.asarray(lengths, dtype=float).ravel()
+    if L.size == 0 or not (np.isfinite(L).all() and (L > 0).all()):
+        raise ValueError(f"kitti_errors: lengths {lengths!r} must be positive metres")
+    if int(step) != step or step < 1:
+        raise ValueError(f"kitti_errors: step {step!r} must be a positive integer of frames")
+    n = len(gt_T)
+    dist = trajectory_distances(gt_T)
+    valid = np.isfinite(est_T[:, :3, :]).all(axis=(1, 2))
+    first, length = (a.ravel() for a in np.meshgrid(np.arange(0, n, int(step)), L,
+                                                    indexing="ij"))
+    # dist is non-decreasing and dist[first] + L >= dist[first], so the first index with a larger
+    # distance (searchsorted right) is the devkit's forward scan from first_frame
+    last = np.searchsorted(dist, dist[first] + length, side="right")
+    ok = last < n
+    ok[ok] &= valid[first[ok]] & valid[last[ok]]
+    first, last, length = first[ok], last[ok], length[ok]
+    if first.size == 0:
+        empty = np.zeros(0)
+        return KittiErrors(math.nan, math.nan, first, last, empty, empty, empty, empty)
+    # general inverses, as the devkit's Matrix::inv: a file's slightly non-orthonormal rotations
+    # are then treated as the devkit treats them
+    inv = np.linalg.inv
+    d_gt = inv(gt_T[first]) @ gt_T[last]
+    d_est = inv(est_T[first]) @ est_T[last]
+    E = inv(d_est) @ d_gt
+    cos = 0.5 * (E[:, 0, 0] + E[:, 1, 1] + E[:, 2, 2] - 1.0)
+    r_err = np.arccos(np.clip(cos, -1.0, 1.0)) / length
+    t_err = np.linalg.norm(E[:, :3, 3], axis=1) / length
+    speed = length / (0.1 * (last - first + 1))
+    return KittiErrors(float(t_err.mean() * 100.0), float(r_err.mean() * 180.0 / np.pi * 100.0),
+                       first, last, length, t_err, r_err, speed)
+
+
+# --------------------------------------------------------------------------------------------
+# all metrics of one estimate
+
+
+def json_safe(obj: Any) -> Any:
+    """Return ``obj`` with numpy scalars and arrays made Python, and nan/inf made ``None``.
+
+    Recurses into dicts (keys made ``str``), lists and tuples (made lists); other objects are
+    returned as they are.
+    """
+    if isinstance(obj, dict):
+        return {str(json_safe(k)): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def compare(gt: Trajectory, est: Trajectory, *, align: AlignMode = "none",
+            lengths: tuple[float, ...] | None = None) -> dict[str, float | int | None]:
+    """Return the metrics of ``est`` against ``gt`` as a JSON-safe dict (keys :data:`METRIC_KEYS`).
+
+    ``est`` has one row per epoch of its sensor, NaN rows where it gave no estimate; ground
+    truth is interpolated at its time stamps. After the chosen alignment
+    (:func:`align_trajectory`):
+
+    - ``ate_rmse_m``, ``mean_m``, ``p50_m``, ``p90_m``, ``p95_m``, ``max_m`` [m]: RMSE, mean,
+      percentiles (numpy ``linear``) and maximum of the position errors at the valid epochs;
+    - ``t_rel_pct`` [%], ``r_rel_deg_per_100m`` [deg / 100 m]: :func:`kitti_errors` on the
+      estimate's frames (ground truth at its epochs), ``lengths`` defaulting to KITTI's;
+    - ``availability``: share of the estimate's epochs that carry an estimate (valid / rows);
+    - ``num_epochs``: the estimate's epochs (rows), valid or not;
+    - ``path_length_m`` [m]: ground-truth path length over the estimate's epochs, the distance
+      the KITTI segments measure.
+
+    Undefined values (no valid epoch; no KITTI segment, e.g. a run under 100 m) are ``None``.
+    """
+    _check_times(gt, est.t_s)
+    est_a = align_trajectory(gt, est, mode=align)
+    gt_all = gt.interpolate(est.t_s)
+    v = est_a.valid
+    e = np.linalg.norm(est_a.pos_m[v] - gt_all.pos_m[v], axis=1)
+    if e.size:
+        p50, p90, p95 = np.percentile(e, [50.0, 90.0, 95.0], method="linear")
+        stats = dict(ate_rmse_m=np.sqrt(np.mean(e * e)), mean_m=e.mean(), p50_m=p50, p90_m=p90,
+                     p95_m=p95, max_m=e.max())
+    else:
+        stats = dict.fromkeys(METRIC_KEYS[:6], math.nan)
+    k = kitti_errors(gt_all.T_world_body, est_a.T_world_body,
+                     lengths=KITTI_LENGTHS_M if lengths is None else lengths)
+    out = dict(stats, t_rel_pct=k.t_rel_pct, r_rel_deg_per_100m=k.r_rel_deg_per_100m,
+               availability=float(v.mean()) if len(v) else math.nan,
+               num_epochs=int(len(est)),
+               path_length_m=float(trajectory_distances(gt_all.T_world_body)[-1])
+               if len(est) else 0.0)
+    return json_safe({key: out[key] for key in METRIC_KEYS})
+
+
+def eval_traj(gt_path: str | os.PathLike, est_path: str | os.PathLike, *,
+              align: AlignMode = "none", gt_format: Literal["auto", "kitti", "tum"] = "auto",
+              est_format: Literal["auto", "kitti", "tum"] = "auto",
+              rate_hz: float = 10.0) -> dict[str, float | int | None]:
+    """Return :func:`compare`'s metrics of the trajectory file ``est_path`` against ``gt_path``.
+
+    Formats are KITTI or TUM, ``"auto"`` detecting by column count. A KITTI file is timed
+    ``k / rate_hz`` [s]; when ground truth is TUM and the estimate KITTI, the estimate's frame 0
+    is put at ground truth's first time stamp (KITTI frames are matched to ground-truth frames).
+    A TUM estimate holds only the epochs it has, so its availability reads 1. Raises
+    :class:`InputError` naming the file for unreadable input or a clock mismatch.
+    """
+    from isac_sim import trajio  # I/O lives there; metrics stays importable without it
+
+    gfmt = trajio.detect_format(gt_path) if gt_format == "auto" else gt_format
+    gt = trajio.read_trajectory(gt_path, format=gfmt, rate_hz=rate_hz)
+    efmt = trajio.detect_format(est_path) if est_format == "auto" else est_format
+    t0 = float(gt.t_s[0]) if (gfmt == "tum" and efmt == "kitti") else 0.0
+    est = trajio.read_trajectory(est_path, format=efmt, rate_hz=rate_hz, t0_s=t0)
+    try:
+        return compare(gt, est, align=align)
+    except InputError as e:
+        if e.field == "align":
+            raise
+        raise InputError(f"{est_path} ({e.field})", e.problem, e.fix) from None
+
+
+# --------------------------------------------------------------------------------------------
+# table
+
+
+# key -> (column title, format of the shown value, factor applied before formatting)
+_COLUMNS = {
+    "ate_rmse_m": ("ATE RMSE [m]", "{:.3f}", 1.0),
+    "mean_m": ("mean [m]", "{:.3f}", 1.0),
+    "p50_m": ("p50 [m]", "{:.3f}", 1.0),
+    "p90_m": ("p90 [m]", "{:.3f}", 1.0),
+    "p95_m": ("p95 [m]", "{:.3f}", 1.0),
+    "max_m": ("max [m]", "{:.3f}", 1.0),
+    "crlb_rmse_m": ("CRLB RMSE [m]", "{:.3f}", 1.0),
+    "t_rel_pct": ("t_rel [%]", "{:.2f}", 1.0),
+    "r_rel_deg_per_100m": ("r_rel [deg/100 m]", "{:.3f}", 1.0),
+    "availability": ("availability [%]", "{:.1f}", 100.0),
+    "num_epochs": ("epochs", "{:.0f}", 1.0),
+    "path_length_m": ("path [m]", "{:.1f}", 1.0),
+}
+
+
+def format_metrics_table(metrics: dict[str, dict[str, Any]]) -> str:
+    """Return a Markdown table: one row per estimator, one column per metric, units in titles.
+
+    ``metrics`` maps estimator name to a :func:`compare` dict (e.g. ``metrics.json``). Known
+    metrics come in :data:`METRIC_KEYS` order (``crlb_rmse_m`` after ``max_m``); other numeric
+    keys follow with 4 significant digits. A metric an estimator lacks or that is ``None`` /
+    NaN shows as ``-``. Columns no estimator has are left out.
+    """
+    present = {k for m in metrics.values() for k in m}
+    keys = [k for k in _COLUMNS if k in present]
+    keys += sorted(k for k in present - set(_COLUMNS)
+                   if any(isinstance(m.get(k), (int, float, np.number))
+                          and not isinstance(m.get(k), bool) for m in metrics.values()))
+    cols = {k: _COLUMNS.get(k, (k, "{:.4g}", 1.0)) for k in keys}
+
+    def cell(value: Any, fmt: str, factor: float) -> str:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            return "-"
+        value = float(value)
+        return fmt.format(value * factor) if math.isfinite(value) else "-"
+
+    lines = ["| estimator | " + " | ".join(cols[k][0] for k in keys) + " |",
+             "|---|" + "---:|" * len(keys)]
+    for name, m in metrics.items():
+        lines.append(f"| {name} | " + " | ".join(cell(m.get(k), *cols[k][1:]) for k in keys)
+                     + " |")
+    return "\n".join(lines) + "\n"
