@@ -1,0 +1,168 @@
+"""Build a :class:`~isac_sim.world.model.World` from a scene config, and check base stations in it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..scenario import BaseStation, FileScene, ProceduralScene, SionnaScene
+from .model import World
+
+MAX_OUTSIDE_M = 1000.0
+"""How far outside the scene's bounds a base station may stand [m]."""
+
+
+def world_key(cfg: ProceduralScene, seed: int) -> str:
+    """Return the 16-hex cache key of a procedural world: its config, seed and generator version."""
+    from .procedural import GENERATOR_VERSION  # noqa: PLC0415
+
+    data = cfg.model_dump(mode="json")
+    data["seed"] = int(seed)
+    data["_generator"] = GENERATOR_VERSION
+    blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def materialise(folder: Path, write: Callable[[Path], object]) -> Path:
+    """Make ``folder`` by calling ``write(tmp)`` on a fresh temporary folder, then renaming it.
+
+    Safe under concurrent processes: the rename is atomic, so a reader sees either no folder or
+    a complete one; the loser of a race discards its copy and uses the winner's.
+    """
+    folder = Path(folder)
+    if folder.is_dir():
+        return folder
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = folder.parent / f".tmp-{folder.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.mkdir()
+        write(tmp)
+        try:
+            os.rename(tmp, folder)
+        except OSError:
+            if not folder.is_dir():  # not a lost race: a real failure
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return folder
+
+
+def _check_material_names(cfg: ProceduralScene) -> None:
+    from .materials import known_materials  # noqa: PLC0415
+    from .mesh import radio_variant  # noqa: PLC0415
+
+    with radio_variant():  # the material table lives in Sionna, which imports Mitsuba
+        known = set(known_materials())
+    fields = [(f"scene.facade_materials[{i}]", m) for i, m in enumerate(cfg.facade_materials)]
+    fields += [("scene.roof_material", cfg.roof_material),
+               ("scene.ground_material", cfg.ground_material)]
+    for field, m in fields:
+        if m not in known:
+            hint = " (write the plain name, without 'itu_')" if m.startswith("itu_") else ""
+            raise InputError(field, f"unknown radio material {m!r}{hint}",
+                             "use one of: " + ", ".join(sorted(known)))
+
+
+def _procedural(cfg: ProceduralScene, seed: int, cache_dir: Path) -> World:
+    from .procedural import generate_layout, layout_surfaces, write_layout  # noqa: PLC0415
+
+    _check_material_names(cfg)
+    seed = cfg.seed if cfg.seed is not None else seed
+    key = world_key(cfg, seed)
+    layout = generate_layout(cfg, seed)
+    meta = {"scene": cfg.model_dump(mode="json"), "seed": int(seed), "key": key}
+    folder = materialise(Path(cache_dir) / "worlds" / key,
+                         lambda tmp: write_layout(layout, tmp, meta=meta))
+    surfaces = tuple(replace(s, mesh_path=(folder / s.mesh_path).resolve())
+                     for s, _ in layout_surfaces(layout))
+    return World(name=f"procedural-{key}", kind="procedural",
+                 xml_path=(folder / "scene.xml").resolve(), surfaces=surfaces,
+                 bounds_xy=layout.bounds_xy.copy(), digest=key, buildings=layout.buildings,
+                 streets=layout.streets)
+
+
+def sionna_scene_names() -> dict[str, str]:
+    """Return ``{name: xml path}`` of Sionna RT's bundled scenes (``sionna.rt.scene`` constants)."""
+    from .mesh import radio_variant  # noqa: PLC0415
+
+    with radio_variant():
+        import sionna.rt.scene as sc  # noqa: PLC0415
+
+        return {k: v for k, v in vars(sc).items()
+                if not k.startswith("_") and isinstance(v, str) and v.endswith(".xml")}
+
+
+def _mesh_world(xml: Path, *, name: str, kind: str, field: str) -> World:
+    from .mesh import content_digest, load_mesh_scene, surfaces_of  # noqa: PLC0415
+
+    ms = load_mesh_scene(xml, field=field)
+    world = World(name=name, kind=kind, xml_path=xml.resolve(), surfaces=surfaces_of(ms, xml),
+                  bounds_xy=ms.bounds[:, :2].copy(), digest=content_digest(xml))
+    world._cache["mesh"] = ms
+    return world
+
+
+def build_world(scene_cfg: ProceduralScene | SionnaScene | FileScene, *, seed: int,
+                cache_dir: Path) -> World:
+    """Return the :class:`World` of a scene config.
+
+    * procedural: generates the city (``scene_cfg.seed`` if set, else ``seed``) and writes its
+      meshes and ``scene.xml`` once to ``cache_dir/worlds/<16-hex key>/`` (reused afterwards);
+    * sionna: a bundled Sionna RT scene by name;
+    * file: a user's Mitsuba/Sionna XML.
+
+    Mesh scenes are loaded in Sionna RT here (which checks them) and kept for ray casting.
+    Raises :class:`InputError` for unknown names, missing or unloadable files and unknown
+    materials.
+    """
+    if isinstance(scene_cfg, ProceduralScene):
+        return _procedural(scene_cfg, seed, Path(cache_dir))
+    if isinstance(scene_cfg, SionnaScene):
+        scenes = sionna_scene_names()
+        if scene_cfg.name not in scenes:
+            raise InputError("scene.name", f"unknown Sionna scene {scene_cfg.name!r}",
+                             "use one of: " + ", ".join(sorted(scenes)))
+        return _mesh_world(Path(scenes[scene_cfg.name]), name=scene_cfg.name, kind="sionna",
+                           field="scene.name")
+    if isinstance(scene_cfg, FileScene):
+        p = Path(scene_cfg.path).expanduser()
+        if not p.is_file():
+            raise InputError("scene.path", f"file not found: {p}", "check the path")
+        from .mesh import parse_check  # noqa: PLC0415
+
+        parse_check(p, field="scene.path")
+        return _mesh_world(p, name=p.stem, kind="file", field="scene.path")
+    raise TypeError(f"unknown scene config {type(scene_cfg).__name__}")
+
+
+def check_base_stations(world: World, base_stations: Sequence[BaseStation]) -> None:
+    """Raise InputError for the first base station inside a building or > 1 km outside the scene."""
+    if not base_stations:
+        return
+    pos = np.array([b.position for b in base_stations], dtype=float)
+    names = world.building_names_at(pos)
+    lo, hi = world.bounds_xy
+    outside = np.linalg.norm(np.maximum(lo - pos[:, :2], 0) + np.maximum(pos[:, :2] - hi, 0),
+                             axis=1)
+    for i, (bs, bname, out) in enumerate(zip(base_stations, names, outside)):
+        field = f"radio.base_stations[{i}] ({bs.name})"
+        x, y, z = bs.position
+        if bname is not None:
+            roof = float(world.top_z(pos[i:i + 1, :2])[0])
+            raise InputError(field, f"position ({x:g}, {y:g}, {z:g}) is inside building {bname}",
+                             f"move it outside or onto the roof top, e.g. raise z above "
+                             f"{roof:.1f} m")
+        if out > MAX_OUTSIDE_M:
+            raise InputError(field, f"position ({x:g}, {y:g}, {z:g}) is {out:.0f} m outside the "
+                             f"scene (x {lo[0]:.0f}..{hi[0]:.0f} m, y {lo[1]:.0f}..{hi[1]:.0f} m)",
+                             f"move it within {MAX_OUTSIDE_M:.0f} m of the scene")
