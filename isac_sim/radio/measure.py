@@ -25,6 +25,7 @@ import numpy as np
 
 from .crlb import angle_std_corr, toa_std_s, upa_angle_cov
 from .measurements import SPEED_OF_LIGHT, RadioMeasurements
+from .models import unit_vector
 from .trace import PathTable
 
 BOLTZMANN = 1.380649e-23
@@ -39,11 +40,6 @@ def _local_angles(k_world: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.nd
     """Zenith/azimuth [rad] of world directions ``(..., 3)`` in frames ``R (..., 3, 3)``."""
     d = np.einsum("...ji,...j->...i", R, k_world)
     return np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), np.arctan2(d[..., 1], d[..., 0])
-
-
-def _unit(theta, phi):
-    st = np.sin(theta)
-    return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], -1)
 
 
 def _draw_angles(rng, theta, phi, cov):
@@ -100,9 +96,9 @@ def measure(table: PathTable, radio, rng: np.random.Generator) -> RadioMeasureme
 
     # true angles of the first path in the array frames (downlink departure = uplink AoA at BS)
     k_bs = np.full((E, B, 3), np.nan)
-    k_bs[e_idx, b_idx] = _unit(first["theta_t"].to_numpy(), first["phi_t"].to_numpy())
+    k_bs[e_idx, b_idx] = unit_vector(first["theta_t"].to_numpy(), first["phi_t"].to_numpy())
     k_ue = np.full((E, B, 3), np.nan)
-    k_ue[e_idx, b_idx] = _unit(first["theta_r"].to_numpy(), first["phi_r"].to_numpy())
+    k_ue[e_idx, b_idx] = unit_vector(first["theta_r"].to_numpy(), first["phi_r"].to_numpy())
     th_bs, ph_bs = _local_angles(k_bs, table.bs_rot[None, :, :, :])
     th_ue, ph_ue = _local_angles(k_ue, table.ue_rot[:, None, :, :])
 

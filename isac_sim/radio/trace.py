@@ -29,6 +29,7 @@ import pandas as pd
 from ..errors import InputError
 from ..poses import Trajectory, sionna_rotation
 from .measurements import SPEED_OF_LIGHT
+from .models import unit_vector
 
 TRACE_FORMAT_VERSION = 1
 
@@ -143,11 +144,6 @@ def element_positions_m(arr, wavelength_m: float, R: np.ndarray) -> np.ndarray:
     # Sionna orders elements column-first with the pattern/polarisation dimension fused in;
     # with one polarisation the order is its meshgrid order, which we reproduce.
     return local @ R.T
-
-
-def _unit(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    st = np.sin(theta)
-    return np.stack([st * np.cos(phi), st * np.sin(phi), np.cos(theta)], -1)
 
 
 def load_radio_scene(world, materials: dict, frequency_hz: float):
@@ -280,8 +276,8 @@ def _extract(paths, idx, b, tx_el, radio, wavelength, ue_rot) -> pd.DataFrame:
     a = a_re.astype(np.complex128) + 1j * a_im
     # Undo the synthetic-array phases of element (0, 0) to get the coefficient at the array
     # centres: Sionna multiplies by exp(j 2π/λ (r_tx·k_t + r_rx·k_r)).
-    k_t = _unit(th_t, ph_t)
-    k_r = _unit(th_r, ph_r)
+    k_t = unit_vector(th_t, ph_t)
+    k_r = unit_vector(th_r, ph_r)
     rx_el0 = np.stack([element_positions_m(radio.ue_array, wavelength, R)[0] for R in ue_rot[idx]])
     phase = 2 * np.pi / wavelength * (k_t @ tx_el[0] + np.einsum("rpk,rk->rp", k_r, rx_el0))
     gain = a[:, 0, 0, :] * np.exp(-1j * phase)
