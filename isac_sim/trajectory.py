@@ -27,7 +27,7 @@ short); the path misses a 90 deg corner's waypoint by ``r (sqrt 2 - 1)``, 2.1 m.
 
 # ------------------------------------------------------------------------------- paths
 @dataclass(frozen=True, eq=False)
-class Path:
+class PiecewisePath:
     """Lines and circular arcs in 3-D, end to end. Per primitive ``(P,)``/``(P, 3)``:
 
     ``start`` point [m], ``tangent`` unit tangent at the start, ``inward`` unit vector from the
@@ -72,18 +72,18 @@ class Path:
         tan = np.cos(ks)[:, None] * t0 + np.sin(ks)[:, None] * n0
         return pos, tan, k
 
-    def truncate(self, length_m: float) -> "Path":
+    def truncate(self, length_m: float) -> "PiecewisePath":
         """Return the first ``length_m`` [m] of the path."""
         cum = self.cum_length
         keep = int(np.searchsorted(cum, length_m, side="left"))
         keep = max(1, min(keep, len(self.length)))
         ln = self.length[:keep].copy()
         ln[-1] = length_m - cum[keep - 1]
-        return Path(self.start[:keep], self.tangent[:keep], self.inward[:keep],
-                    self.curvature[:keep], ln, self.source[:keep])
+        return PiecewisePath(self.start[:keep], self.tangent[:keep], self.inward[:keep],
+                             self.curvature[:keep], ln, self.source[:keep])
 
 
-def rounded_polyline(points: np.ndarray, radius_m: float) -> Path:
+def rounded_polyline(points: np.ndarray, radius_m: float) -> PiecewisePath:
     """Return the polyline through ``points (M, 3)`` with each corner rounded by an arc.
 
     Arc radius ``radius_m`` [m], reduced at a corner where its tangent length ``R tan(phi/2)``
@@ -133,8 +133,8 @@ def rounded_polyline(points: np.ndarray, radius_m: float) -> Path:
             lens.append(r[k] * phi[k])
             srcs.append(k + 1)
             prev_end = p[k + 1] + d[k + 1] * tl[k]
-    return Path(np.array(starts), np.array(tans), np.array(inws), np.array(curv),
-                np.array(lens), np.array(srcs, dtype=int))
+    return PiecewisePath(np.array(starts), np.array(tans), np.array(inws), np.array(curv),
+                         np.array(lens), np.array(srcs, dtype=int))
 
 
 # ------------------------------------------------------------------------------- speed
@@ -205,7 +205,7 @@ def speed_profile(lengths_m: np.ndarray, vmax_mps: np.ndarray, accel_mps2: float
     return SpeedProfile(s0, t0, pv0, pacc, plen, float(dt.sum()))
 
 
-def _sample(path: Path, profile: SpeedProfile, rate_hz: float, *, ground_z=None,
+def _sample(path: PiecewisePath, profile: SpeedProfile, rate_hz: float, *, ground_z=None,
             height_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return ``t (N,)`` [s], positions ``(N, 3)`` [m] and yaw ``(N,)`` [rad] at ``k / rate_hz``."""
     n = int(np.floor(profile.duration_s * rate_hz + 1e-9)) + 1
@@ -241,7 +241,7 @@ def _right(d: np.ndarray) -> np.ndarray:
 class DrivePlan:
     """A planned drive: the path (2-D, z = 0 plane), per-primitive speed limits, the profile."""
 
-    path: Path
+    path: PiecewisePath
     vmax_mps: np.ndarray
     profile: SpeedProfile
 
@@ -258,7 +258,8 @@ def _check_drive(cfg: DriveTrajectory, width_m: float) -> None:
     if R > rmax:
         raise InputError("trajectory.turn_radius_m",
                          f"a turn of radius {R:g} m cuts the kerb of a {width_m:g} m street at "
-                         f"lane offset {o:g} m", f"use turn_radius_m <= {np.floor(rmax * 10) / 10:g}")
+                         f"lane offset {o:g} m",
+                         f"use turn_radius_m <= {np.floor(rmax * 10) / 10:g}")
 
 
 def plan_drive(cfg: DriveTrajectory, streets, rng: np.random.Generator) -> DrivePlan:
@@ -342,7 +343,8 @@ def _drive(cfg: DriveTrajectory, world, rng: np.random.Generator) -> Trajectory:
 
 
 # ------------------------------------------------------------------------------- waypoints
-def plan_waypoints(cfg: WaypointTrajectory, world) -> tuple[Path, SpeedProfile, np.ndarray]:
+def plan_waypoints(cfg: WaypointTrajectory, world
+                   ) -> tuple[PiecewisePath, SpeedProfile, np.ndarray]:
     """Return the rounded path, its speed profile and the ``(M, 3)`` waypoints [m] it follows.
 
     2-D waypoints are placed ``height_m`` above the ground; 3-D ones keep their z (world frame).
@@ -365,8 +367,8 @@ def plan_waypoints(cfg: WaypointTrajectory, world) -> tuple[Path, SpeedProfile, 
         raise InputError("trajectory.waypoints", "all waypoints are the same point",
                          "give at least two distinct waypoints")
     path = rounded_polyline(pts[index], WAYPOINT_CORNER_RADIUS_M)
-    path = Path(path.start, path.tangent, path.inward, path.curvature, path.length,
-                index[path.source])
+    path = PiecewisePath(path.start, path.tangent, path.inward, path.curvature, path.length,
+                         index[path.source])
     # Stop and turn where the path reverses (a cusp the corner rounding leaves sharp).
     jv = np.full(len(path.length) + 1, np.inf)
     end_tan = path.evaluate(path.cum_length[1:-1] - 1e-9)[1]

@@ -1,4 +1,4 @@
-"""Build a :class:`~isac_sim.world.model.World` from a scene config, and check base stations in it."""
+"""Build a :class:`~isac_sim.world.model.World` from a scene config; check base stations in it."""
 
 from __future__ import annotations
 

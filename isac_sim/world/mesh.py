@@ -82,12 +82,14 @@ def radio_variant():
 
 
 def classify_object(name: str, z_range: tuple[float, float], bbox_area_m2: float,
-                    scene_area_m2: float) -> str:
+                    scene_area_m2: float, ground_level_m: float = 0.0) -> str:
     """Return the surface kind of a mesh object from its name and extent.
 
     Flat objects named like the ground, or flat ones covering a fifth of the scene, are ground;
-    names say roof, furniture or vehicles/trees; anything taller than 2 m is a building, except
-    one that spans half the scene (an enclosing room, as in Sionna's ``box``), which is other.
+    names say roof, furniture or vehicles/trees; a thin object (< 2 m tall) well above the ground
+    is a roof (bundled scenes such as munich keep roofs as separate flat meshes), one near the
+    ground is other; anything taller is a building, except one that spans half the scene (an
+    enclosing room, as in Sionna's ``box``), which is other.
     """
     dz = z_range[1] - z_range[0]
     flat = dz < 0.5
@@ -97,7 +99,11 @@ def classify_object(name: str, z_range: tuple[float, float], bbox_area_m2: float
         return "roof"
     if _FURNITURE_RE.search(name):
         return "furniture"
-    if _OTHER_RE.search(name) or dz < 2.0 or bbox_area_m2 >= 0.5 * scene_area_m2:
+    if _OTHER_RE.search(name):
+        return "other"
+    if dz < 2.0:
+        return "roof" if z_range[0] > ground_level_m + 2.0 else "other"
+    if bbox_area_m2 >= 0.5 * scene_area_m2:
         return "other"
     return "building"
 
@@ -141,7 +147,7 @@ def load_mesh_scene(xml_path: Path, *, field: str) -> MeshScene:
 
         try:
             scene = rt.load_scene(str(xml_path), merge_shapes=False)
-        except Exception as exc:  # noqa: BLE001 -- Mitsuba/Sionna raise RuntimeError, ValueError, ...
+        except Exception as exc:  # noqa: BLE001 -- Mitsuba/Sionna raise several types
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise InputError(field, f"Sionna RT cannot load {xml_path}: {first}",
                              "check the mesh files it names and that every BSDF is a radio "
@@ -160,7 +166,7 @@ def load_mesh_scene(xml_path: Path, *, field: str) -> MeshScene:
         bounds = np.stack([np.array(sb.min, float).ravel(), np.array(sb.max, float).ravel()])
         scene_area = float(np.prod(np.maximum(bounds[1, :2] - bounds[0, :2], 1e-9)))
         areas = np.prod(bbox_xy[:, 1] - bbox_xy[:, 0], axis=1)
-        kinds = [classify_object(n, tuple(z), float(a), scene_area)
+        kinds = [classify_object(n, tuple(z), float(a), scene_area, float(bounds[0, 2]))
                  for n, z, a in zip(names, z_range, areas)]
         mats = [getattr(o.radio_material, "itu_type", None) or o.radio_material.name for o in objs]
 

@@ -27,7 +27,7 @@ class Surface:
     mesh_path: Path | None
     kind: SurfaceKind
     radio_material: str
-    """Plain ITU name (``concrete``, ``glass``, ...), or the radio material's own name if not ITU."""
+    """Plain ITU name (``concrete``, ``glass``, ...), else the radio material's own name."""
     visual_material: str | None = None
     """Filled by the camera stage (texture / BSDF for rendering)."""
 
@@ -203,7 +203,7 @@ class World:
         """Return ``(N,)`` True where ``points (N, 3)`` [m] lie inside a building.
 
         Procedural worlds: exact point-in-footprint and ``z_min <= z <= z_max``. Mesh scenes: ray
-        casting against the building and roof meshes (see :func:`isac_sim.world.mesh.inside_objects`).
+        casting against the building and roof meshes (:func:`isac_sim.world.mesh.inside_objects`).
         """
         return self._building_index(points)[0] >= 0
 

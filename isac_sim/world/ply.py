@@ -1,4 +1,4 @@
-"""Triangle meshes for the procedural world: closed prisms, and PLY files that Mitsuba and Sionna read.
+"""Triangle meshes for the procedural world: closed prisms, and PLY files for Mitsuba and Sionna.
 
 Vertices are duplicated per face so that every face carries its own (flat) normal and its own
 texture coordinates in metres: on walls ``u`` runs along the facade (distance along the footprint
@@ -20,7 +20,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class TriMesh:
-    """A triangle mesh. ``positions``/``normals (V, 3)`` [m], ``uv (V, 2)`` [m], ``faces (F, 3)``."""
+    """A triangle mesh: ``positions``, ``normals (V, 3)``, ``uv (V, 2)`` [m]; ``faces (F, 3)``."""
 
     positions: np.ndarray
     normals: np.ndarray

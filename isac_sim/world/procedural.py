@@ -74,7 +74,8 @@ def street_grid(cfg: ProceduralScene) -> StreetGraph:
     return StreetGraph(nodes, np.concatenate([horiz, vert]).astype(int), float(cfg.street_width_m))
 
 
-def _split(rng: np.random.Generator, length: float, lo: float, hi: float) -> list[tuple[float, float]]:
+def _split(rng: np.random.Generator, length: float, lo: float, hi: float
+           ) -> list[tuple[float, float]]:
     """Return ``(start, width)`` lots along an edge of ``length`` [m], widths mostly in [lo, hi].
 
     A lot that would leave less than ``lo`` behind shares the rest with it in two halves; random

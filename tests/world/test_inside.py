@@ -81,7 +81,8 @@ def test_street_area():
 
 def test_check_base_stations():
     w = _world(BOXES)
-    ok = [BaseStation(name="gnb-a", position=(15, 0, 10)), BaseStation(name="roof", position=(5, 2, 21))]
+    ok = [BaseStation(name="gnb-a", position=(15, 0, 10)),
+          BaseStation(name="roof", position=(5, 2, 21))]
     check_base_stations(w, ok)
     with pytest.raises(InputError) as e:
         check_base_stations(w, ok + [BaseStation(name="gnb-b", position=(5, 2, 10))])

@@ -1,4 +1,4 @@
-"""Procedural city: layout rules, closed meshes, XML, cache. No Sionna here except material names."""
+"""Procedural city: layout rules, closed meshes, XML, cache (no Sionna beyond material names)."""
 
 from __future__ import annotations
 

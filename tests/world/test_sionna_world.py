@@ -12,8 +12,9 @@ from scipy.constants import speed_of_light
 
 from isac_sim.errors import InputError
 from isac_sim.llvm import use_variant
-from isac_sim.scenario import FileScene, ProceduralScene, SionnaScene
-from isac_sim.world import build_world
+from isac_sim.scenario import BaseStation, FileScene, ProceduralScene, SionnaScene
+from isac_sim.world import build_world, check_base_stations
+from isac_sim.world.mesh import classify_object
 
 TINY = ProceduralScene(blocks=(1, 1), block_size_m=(30.0, 30.0), lot_width_m=(8.0, 15.0),
                        building_height_m=(6.0, 25.0))
@@ -105,9 +106,31 @@ def test_simple_street_canyon(tmp_path):
     assert w.top_z(pts[:1, :2])[0] == pytest.approx(21.815, abs=1e-2)
     polys = w.plan_polygons()
     assert len(polys) == 6
-    areas = sorted(abs(0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
-                   for p in polys)
+    areas = sorted(_area(p) for p in polys)
     assert areas[0] == pytest.approx(31.12 * 27.89, rel=0.02)
+    with pytest.raises(InputError) as e:
+        check_base_stations(w, [BaseStation(name="g1", position=(0, 0, 10)),
+                                BaseStation(name="g2", position=(-46.5, -22.5, 10))])
+    assert e.value.field == "radio.base_stations[1] (g2)" and "building_1" in e.value.problem
+    assert "21.8 m" in e.value.fix
+    check_base_stations(w, [BaseStation(name="g2", position=(-46.5, -22.5, 23))])  # on the roof
+
+
+@pytest.mark.parametrize("name,z,area,kind", [
+    ("floor", (0, 0), 100, "ground"), ("Plane", (0, 0.1), 10, "ground"),
+    ("anything", (0, 0.2), 5000, "ground"), ("Coit_Tower-roof", (20, 30), 50, "roof"),
+    ("element_001-itu_metal", (16.8, 16.8), 300, "roof"), ("kerb", (0, 0.3), 10, "other"),
+    ("car_3", (0, 1.5), 8, "other"), ("lamp_post_2", (0, 6), 0.1, "furniture"),
+    ("Postamt", (0, 20), 400, "building"), ("room", (0, 3), 9000, "other"),
+    ("building_1", (0, 21), 870, "building"),
+])
+def test_classify_object(name, z, area, kind):
+    assert classify_object(name, z, area, 10000.0) == kind
+
+
+def _area(p):
+    """Shoelace area of a polygon (K, 2) [m^2]."""
+    return abs(0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
 
 
 def _ambiguous(world, pts, margin=0.1):
@@ -144,11 +167,8 @@ def test_file_scene_agrees_with_procedural(tiny):
     xy = np.array([b.footprint_xy.mean(axis=0) for b in tiny.buildings])
     assert np.allclose(as_file.top_z(xy), [b.z_max for b in tiny.buildings], atol=1e-4)
 
-    def area(p):
-        return abs(0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
-
-    walls = sorted(area(p) for p in as_file.plan_polygons())
-    exact_areas = sorted(area(p) for p in tiny.plan_polygons())
+    walls = sorted(_area(p) for p in as_file.plan_polygons())
+    exact_areas = sorted(_area(p) for p in tiny.plan_polygons())
     assert np.allclose(walls[::2], exact_areas, rtol=1e-5)  # walls and roof: same outline
 
 
