@@ -34,8 +34,6 @@ _SEARCH_DIRS = (
     "/opt/homebrew/opt/llvm/lib",
     "/usr/local/opt/llvm/lib",
 )
-# libLLVM.so.19.1 (Debian), libLLVM-19.so, libLLVM-19.so.1, libLLVM.so.19, libLLVM.dylib ...
-_NAME_RE = re.compile(r"^libLLVM(?:[-.]so)?[-.]?(\d+)(?:[.\d]*)?(?:\.so(?:\.[\d.]+)?)?$")
 
 
 def llvm_major(path: str | os.PathLike) -> int | None:
