@@ -16,6 +16,8 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade "pip>=23.2"
+	# torch first, pinned: the CPU wheel this machine serves (an unpinned torch pulls a CUDA build)
+	$(PY) -m pip install -q "torch==2.13.0"
 	$(PY) -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
