@@ -33,6 +33,7 @@ test-all: setup
 
 bench: setup
 	$(PY) benchmarks/radio_trace.py
+	$(PY) benchmarks/fusion.py
 
 clean:
 	rm -rf runs .cache

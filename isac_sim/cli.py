@@ -44,6 +44,16 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_peb_map(args) -> int:
+    from .pebmap import peb_map  # noqa: PLC0415
+    from .scenario import load_scenario  # noqa: PLC0415
+
+    scn = load_scenario(args.scenario, args.set)
+    peb_map(scn, out=args.out, spacing_m=args.spacing_m, height_m=args.height_m,
+            progress=not args.quiet, log=(lambda *a, **k: None) if args.quiet else print)
+    return 0
+
+
 def _cmd_eval_traj(args) -> int:
     from .metrics import eval_traj, format_metrics_table  # noqa: PLC0415
 
@@ -79,6 +89,29 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--rate-hz", type=float, default=10.0, help="pose rate of KITTI files")
     e.add_argument("--json", action="store_true")
     e.set_defaults(fn=_cmd_eval_traj)
+
+    pm = sub.add_parser("peb-map", help="position error bound over the streets (heat map, "
+                        "table, summary) for the scenario's base stations")
+    pm.add_argument("scenario")
+    pm.add_argument("--out", required=True, help="output folder")
+    pm.add_argument("--spacing-m", type=float, default=4.0, help="grid spacing [m]")
+    pm.add_argument("--height-m", type=float, default=None,
+                    help="UE antenna height above ground [m] (default: the trajectory's)")
+    pm.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE")
+    pm.add_argument("--quiet", action="store_true")
+    pm.set_defaults(fn=_cmd_peb_map)
+
+    from .camera.cli import register as _register_render  # noqa: PLC0415
+
+    _register_render(sub)  # isac-sim render
+
+    from .vo_cli import register as _register_vo  # noqa: PLC0415
+
+    _register_vo(sub)  # isac-sim vo dataset | train | eval
+
+    from .sweep.cli import register as _register_sweep  # noqa: PLC0415
+
+    _register_sweep(sub)  # isac-sim sweep | report
     return p
 
 

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-COLORS = {"radio": "tab:red", "vo": "tab:blue", "fused": "tab:green"}
+COLORS = {"radio": "tab:red", "vo": "tab:blue", "fused": "tab:green", "smoothed": "tab:olive"}
+#: Percentiles 3GPP positioning studies report (TR 38.855 / 38.857: 50, 67, 80, 90 %, and 95 %).
+PERCENTILES_3GPP = (50.0, 67.0, 80.0, 90.0, 95.0)
 
 
 def _plt():
@@ -62,6 +64,16 @@ def plot_error_cdf(path: Path, errors: dict[str, np.ndarray], peb: np.ndarray | 
         p = np.sort(peb[np.isfinite(peb)])
         if len(p):
             ax.plot(p, np.arange(1, len(p) + 1) / len(p), "k--", lw=1, label="PEB (CRLB)")
+    if len(errors) > 1:  # the 3GPP-style percentiles, marked on every curve
+        for q in PERCENTILES_3GPP:
+            ax.axhline(q / 100.0, color="0.7", lw=0.6, ls=":")
+            ax.annotate(f"{q:g} %", (1.0, q / 100.0), xycoords=("axes fraction", "data"),
+                        xytext=(2, -3), textcoords="offset points", fontsize=7, color="0.4")
+        for name, e in errors.items():
+            e = e[np.isfinite(e)]
+            if len(e):
+                ax.plot(np.percentile(e, PERCENTILES_3GPP), np.array(PERCENTILES_3GPP) / 100.0,
+                        "o", ms=3.5, color=COLORS.get(name))
     ax.set_xscale("log")
     ax.set_xlabel("position error [m]")
     ax.set_ylabel("CDF")
@@ -72,11 +84,32 @@ def plot_error_cdf(path: Path, errors: dict[str, np.ndarray], peb: np.ndarray | 
     plt.close(fig)
 
 
-def plot_error_time(path: Path, t_s, errors: dict[str, np.ndarray], peb=None, los_share=None):
+def _spans(t_s: np.ndarray, mask: np.ndarray):
+    """Yield ``(start, end)`` times [s] of the runs of True in ``mask`` (half a step padded)."""
+    if len(t_s) < 2:
+        return
+    half = 0.5 * float(np.median(np.diff(t_s)))
+    d = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1):
+        yield t_s[a] - half, t_s[b] + half
+
+
+def plot_error_time(path: Path, t_s, errors: dict[str, np.ndarray], peb=None, los_share=None,
+                    *, times: dict[str, np.ndarray] | None = None, nlos=None, outage=None):
+    """Errors vs time; ``times`` per estimator (default ``t_s``); ``nlos``/``outage`` ``(E,)``
+    bool over ``t_s`` shade the epochs without any LOS link / without a radio fix."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
+    if outage is not None:
+        for k, (a, b) in enumerate(_spans(t_s, outage)):
+            ax.axvspan(a, b, color="0.75", alpha=0.5, lw=0, label="no radio fix" if k == 0 else None)
+    if nlos is not None:
+        for k, (a, b) in enumerate(_spans(t_s, nlos)):
+            ax.axvspan(a, b, color="tab:orange", alpha=0.15, lw=0,
+                       label="no LOS link (NLOS only)" if k == 0 else None)
     for name, e in errors.items():
-        ax.semilogy(t_s, e, ".", ms=3, color=COLORS.get(name), label=f"{name} error")
+        tt = t_s if times is None or name not in times else times[name]
+        ax.semilogy(tt, e, ".", ms=3, color=COLORS.get(name), label=f"{name} error")
     if peb is not None:
         ax.semilogy(t_s, peb, "k-", lw=0.8, label="PEB (CRLB)")
     if los_share is not None:
@@ -93,22 +126,166 @@ def plot_error_time(path: Path, t_s, errors: dict[str, np.ndarray], peb=None, lo
     plt.close(fig)
 
 
-def write_report(d: Path, *, scn, world, gt, estimates, meas, fixes, peb, metrics, trace_stats):
+def plot_consistency(path: Path, fz, gt) -> None:
+    """NEES of the fused position over time with its 95 % chi-square band, and the NIS
+    histogram of the radio updates accepted inside the gate against the chi-square densities."""
+    from scipy.stats import chi2  # noqa: PLC0415
+
+    from fusion import nees  # noqa: PLC0415
+
+    plt = _plt()
+    res = fz.output.result
+    tr = fz.output.fused
+    v = tr.valid
+    i = res.at(tr.t_s[v])
+    xt = res.x[i].copy()
+    xt[:, 0:3] = gt.interpolate(tr.t_s[v]).pos_m
+    n3 = nees(xt, res.x[i], res.P[i], idx=[0, 1, 2])
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
+    a1.semilogy(tr.t_s[v], n3, ".", ms=2.5, color=COLORS["fused"], label="NEES (position, 3 dof)")
+    lo, hi = chi2.ppf([0.025, 0.975], 3)
+    a1.axhspan(lo, hi, color="tab:green", alpha=0.12, label="95 % chi-square(3) band")
+    a1.axhline(3.0, color="k", lw=0.7, ls="--", label="expected (3)")
+    a1.set_xlabel("time [s]")
+    a1.set_ylabel("NEES")
+    a1.legend(fontsize=7, loc="upper left")
+    a1.grid(True, which="both", alpha=0.3)
+    g = fz.gate_log
+    for dof, col in ((1, "tab:red"), (2, "tab:blue"), (3, "tab:purple")):
+        part = g[(g["dof"] == dof) & g["accepted"] & (g["nis"] <= g["threshold"])
+                 & (g["bs"] != "height")]["nis"].to_numpy()
+        if len(part) < 5:
+            continue
+        top = chi2.ppf(0.995, dof)
+        a2.hist(np.clip(part, 0, top), bins=40, range=(0, top), density=True, histtype="step",
+                color=col, label=f"NIS, {dof} dof ({len(part)} accepted)")
+        xx = np.linspace(0.01, top, 200)
+        a2.plot(xx, chi2.pdf(xx, dof), color=col, lw=0.8, ls="--")
+    a2.set_xlabel("NIS (dashed: chi-square density)")
+    a2.set_ylabel("density")
+    a2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _fusion_lines(metrics: dict, fz) -> list[str]:
+    """The report's fusion section: the three-way comparison in words, gate scores, NEES/NIS."""
+    f, r, vo = metrics.get("fused"), metrics.get("radio"), metrics.get("vo")
+    lines = ["## Fused vs VO-only vs radio-only", ""]
+    if not f:
+        return []
+
+    def cmp(key, other, name):
+        a, b = f.get(key), (other or {}).get(key)
+        if a is None or b is None:
+            return f"- {name}: not available"
+        if a < b:
+            return (f"- fused {key[:-2]} {a:.2f} m vs {name} {b:.2f} m: lower by {b - a:.2f} m "
+                    f"({100 * (b - a) / b:.0f} % less, {b / max(a, 1e-12):.1f}x better)")
+        return (f"- fused {key[:-2]} {a:.2f} m vs {name} {b:.2f} m: NOT lower "
+                f"(higher by {a - b:.2f} m)")
+
+    lines += [cmp("p90_m", r, "radio-only"), cmp("p90_m", vo, "VO-only (metric)"),
+              cmp("p90_m", metrics.get("vo_sim3"), "VO-only after Sim(3)"),
+              cmp("ate_rmse_m", r, "radio-only"), cmp("ate_rmse_m", vo, "VO-only (metric)"), ""]
+    ok = all(f.get("p90_m") is not None and (m or {}).get("p90_m") is not None
+             and f["p90_m"] < m["p90_m"] for m in (r, vo))
+    lines.append(f"Acceptance (fused p90 below both VO-only and radio-only p90): "
+                 f"**{'met' if ok else 'NOT met'}**.")
+    if not ok:
+        lines += ["", "Where the fused error is large, the error-vs-time plot shows whether it "
+                  "falls in NLOS-only spans (shaded orange: no base station in LOS, the filter "
+                  "runs on VO alone) or radio outages (grey), and the NEES plot whether the "
+                  "filter knew it (NEES inside the band) or was over-confident (above it)."]
+    cond = metrics.get("conditions") or {}
+    if cond:
+        names = [n for n in ("radio", "vo", "fused", "smoothed") if n in next(iter(cond.values()))]
+        lines += ["", "Where the errors are (p90 [m] at the radio epochs, by radio condition; "
+                  "radio-only has no estimate where it has no fix):", "",
+                  "| epochs | share | " + " | ".join(names) + " |",
+                  "|---|---:|" + "---:|" * len(names)]
+        label = {"los": "≥ 1 LOS link", "nlos_only": "NLOS links only", "no_link": "no link",
+                 "radio_fix": "radio-only has a fix"}
+        for cname, row in cond.items():
+            cells = [("-" if row.get(n) is None else f"{row[n]['p90_m']:.2f}") for n in names]
+            lines.append(f"| {label.get(cname, cname)} | {100 * row['share']:.0f} % | "
+                         + " | ".join(cells) + " |")
+    lines += ["", f"Mode `{f.get('mode')}`, VO source `{f.get('vo_source')}`; "
+              f"{f.get('resets', 0)} re-initialisation(s) from snapshot fixes after lost track; "
+              f"final VO scale state {f.get('scale_final', float('nan')):.4f}.", ""]
+    g = metrics.get("gating") or {}
+    if g:
+        lines += ["### NLOS gating vs the ray tracer's LOS labels", "",
+                  "Positives are NLOS measurements; a rejection by the gate is a positive "
+                  "prediction. A position fix (loose coupling) counts as NLOS when any link it "
+                  "used was NLOS.", "",
+                  "| observable | measurements | NLOS | rejected | precision | recall | LOS rejected |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for k, s in g.items():
+            def p(x):
+                return "-" if x is None else f"{100 * x:.1f} %"
+            lines.append(f"| {k} | {s['measurements']} | {s['tp'] + s['fn']} | "
+                         f"{s['tp'] + s['fp']} | {p(s['precision'])} | {p(s['recall'])} | "
+                         f"{p(s['false_rejection_rate'])} |")
+        lines.append("")
+    lines += ["### Consistency", "",
+              f"- NEES of position (3 dof): mean {_num(f.get('nees_pos_mean'))} (expected 3), "
+              f"{_num(f.get('nees_pos_inside95'), pct=True)} of epochs inside the 95 % band",
+              f"- NIS of accepted radio updates: mean {_num(f.get('nis_mean'))} (expected "
+              f"{_num(f.get('nis_expected'))}), {_num(f.get('nis_inside95'), pct=True)} inside "
+              "their 95 % band"]
+    if vo and vo.get("step_nees_mean") is not None:
+        r6 = vo["step_nees_mean"] / 6.0
+        lines.append(f"- the VO's own step covariance against ground truth: 6-dof NEES mean "
+                     f"{vo['step_nees_mean']:.1f} (expected 6)" +
+                     (f": the VO claims ~{r6:.0f}x less variance than its errors have, so the "
+                      "filter trusts VO too much between radio updates (`vo.cov_scale` "
+                      "calibrates it)" if r6 > 2 else ""))
+    lines += ["", "![consistency](plots/consistency.png)", ""]
+    return lines
+
+
+def _table_blocks(metrics: dict) -> dict:
+    """The estimator blocks of ``metrics`` for the main table: the fusion stage's blocks keep
+    only the common keys (their extras have their own section), ``gating`` is left out."""
+    from .metrics import METRIC_KEYS  # noqa: PLC0415
+
+    out = {}
+    for name, m in metrics.items():
+        if name in ("gating", "conditions") or not isinstance(m, dict):
+            continue
+        out[name] = m if name == "radio" else {k: v for k, v in m.items() if k in METRIC_KEYS}
+    return out
+
+
+def _num(v, pct=False) -> str:
+    if v is None:
+        return "-"
+    return f"{100 * v:.0f} %" if pct else f"{v:.2f}"
+
+
+def write_report(d: Path, *, scn, world, gt, estimates, meas, fixes, peb, metrics, trace_stats,
+                 fusion=None):
     """Write ``plots/*.png`` and ``report.md`` into run folder ``d``."""
     from .metrics import format_metrics_table, position_errors  # noqa: PLC0415
 
     plots = d / "plots"
     plots.mkdir(exist_ok=True)
-    errors = {}
-    t_s = None
+    errors, times = {}, {}
     for name, est in estimates.items():
         errors[name] = position_errors(gt, est, keep_missing=True)
-        t_s = est.t_s
+        times[name] = est.t_s
+    t_s = meas.t_s
     los_share = np.where(meas.valid.any(1), meas.los.sum(1) / np.maximum(meas.valid.sum(1), 1),
                          np.nan)
     plot_map(plots / "map.png", world=world, gt=gt, estimates=estimates, meas=meas)
     plot_error_cdf(plots / "error_cdf.png", errors, peb)
-    plot_error_time(plots / "error_vs_time.png", t_s, errors, peb, los_share)
+    plot_error_time(plots / "error_vs_time.png", t_s, errors, peb, los_share, times=times,
+                    nlos=meas.valid.any(1) & ~(meas.los & meas.valid).any(1),
+                    outage=~fixes.valid)
+    if fusion is not None and fusion.output is not None:
+        plot_consistency(plots / "consistency.png", fusion, gt)
 
     r = scn.radio
     v = meas.valid
@@ -128,10 +305,12 @@ def write_report(d: Path, *, scn, world, gt, estimates, meas, fixes, peb, metric
         f"- NLOS rejection by the positioning: {rej[nlos].sum()} of {nlos.sum()} NLOS links "
         f"rejected, {rej[v & meas.los].sum()} LOS links rejected wrongly",
         f"- ray tracing: {'cache hit' if trace_stats.get('cache_hit') else 'traced'} "
-        f"(key `{trace_stats.get('key')}`)", "",
-        "## Metrics", "", format_metrics_table(metrics), "",
+        f"(key `{trace_stats.get('key')}`)",
+        *(f"- **warning**: {n}" for n in getattr(meas, "notes", ())), "",
+        "## Metrics", "", format_metrics_table(_table_blocks(metrics)), "",
         "`crlb_rmse_m` is the RMS position error bound (PEB) over epochs with a fix: the best "
         "any unbiased estimator could do with the same measurements.", "",
+        *(_fusion_lines(metrics, fusion) if fusion is not None else []),
         "## Plots", "",
         "![map](plots/map.png)", "", "![error CDF](plots/error_cdf.png)", "",
         "![error vs time](plots/error_vs_time.png)", "",

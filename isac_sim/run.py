@@ -1,8 +1,10 @@
 """One run of a scenario, end to end, written to a run folder (the contract of DESIGN.md).
 
 Stages: world -> ground-truth trajectory -> ray tracing (cached) -> measurements -> radio-only
-positioning + PEB -> metrics -> run folder. Each stochastic stage gets its own generator spawned
-from the scenario seed, so changing one stage never changes another's random numbers.
+positioning + PEB -> VO (a file, or camera frames + ``vo.estimate``) -> fusion EKF (+ RTS) ->
+metrics (radio, vo, vo_sim3, fused, smoothed, gating) -> run folder. Each stochastic stage gets
+its own generator spawned from the scenario seed, so changing one stage never changes another's
+random numbers.
 """
 
 from __future__ import annotations
@@ -162,12 +164,32 @@ def run_scenario(scn: Scenario, *, out: str | Path | None = None, progress: bool
     m_radio["los_share"] = float(meas.los[meas.valid].mean()) if meas.valid.any() else None
     metrics = json_safe({"radio": m_radio})
 
+    # VO and fusion (isac_sim/fuse.py): VO-only, fused and smoothed estimates next to radio-only
+    from .fuse import fusion_stage  # noqa: PLC0415
+
+    fz = fusion_stage(scn, world, gt, meas, fixes, known_z, cache_dir=cache,
+                      rng=stage_rng(scn.seed, "fusion"), progress=progress, log=log)
+    timings.update(fz.timings)
+    metrics.update(json_safe(fz.metrics))
+
+    cam_seq = None
+    if scn.camera is not None and scn.output.plots:  # the report's camera preview (after VO:
+        from .camera.preview import preview_sequence  # noqa: PLC0415 -- reuses its frames)
+
+        t0 = time.perf_counter()
+        cam_seq = preview_sequence(scn, world, gt, cache_dir=cache, progress=progress, log=log)
+        timings["camera_preview_s"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
     parent = run_dir.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.tmp-", dir=parent))
     try:
-        _write_run(tmp, scn, world, gt, est, meas, fixes, peb, metrics, tstats, progress)
+        _write_run(tmp, scn, world, gt, est, meas, fixes, peb, metrics, tstats, progress, fz)
+        if cam_seq is not None:
+            from .camera.preview import add_preview_to_run  # noqa: PLC0415
+
+            add_preview_to_run(tmp, scn, cam_seq)
         timings["write_s"] = time.perf_counter() - t0
         timings["total_s"] = time.perf_counter() - t_all
         (tmp / "timings.json").write_text(json.dumps(
@@ -195,7 +217,8 @@ def _known_height(scn, world, gt) -> float:
     return ground + float(h)
 
 
-def _write_run(d: Path, scn, world, gt, est, meas, fixes, peb, metrics, tstats, progress):
+def _write_run(d: Path, scn, world, gt, est, meas, fixes, peb, metrics, tstats, progress,
+               fz=None):
     from .metrics import json_safe  # noqa: PLC0415
     from .radio.measure import measurements_frame  # noqa: PLC0415
     from .trajio import write_trajectory  # noqa: PLC0415
@@ -208,9 +231,18 @@ def _write_run(d: Path, scn, world, gt, est, meas, fixes, peb, metrics, tstats, 
     frame["fix_valid"] = fixes.valid[frame["epoch"].to_numpy()]
     frame["rejected"] = fixes.rejected.ravel()
     frame.to_parquet(d / "radio_measurements.parquet", index=False)
+    estimates = {"radio": est}
+    if fz is not None:
+        for name, traj in fz.estimates.items():
+            if traj.valid.any():
+                write_trajectory(d, name, traj)
+        estimates.update(fz.estimates)
+        if fz.gate_log is not None:
+            fz.gate_log.to_parquet(d / "gate_log.parquet", index=False)
     (d / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     if scn.output.plots:
         from .report import write_report  # noqa: PLC0415
 
-        write_report(d, scn=scn, world=world, gt=gt, estimates={"radio": est}, meas=meas,
-                     fixes=fixes, peb=peb, metrics=metrics, trace_stats=json_safe(tstats))
+        write_report(d, scn=scn, world=world, gt=gt, estimates=estimates, meas=meas,
+                     fixes=fixes, peb=peb, metrics=metrics, trace_stats=json_safe(tstats),
+                     fusion=fz)

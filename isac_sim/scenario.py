@@ -158,10 +158,66 @@ class BaseStation(Strict):
     array: ArrayConfig = ArrayConfig(rows=8, cols=8, pattern="tr38901")
 
 
+class SignalConfig(Strict):
+    """Settings of the signal-level measurement model (``measurement.model: signal``).
+
+    The model synthesises the OFDM pilot response of every BS (and UE) antenna from the traced
+    paths, sweeps a DFT beam codebook and estimates the first path's delay and angles from it
+    (``docs/radio_signal.md``). Ignored by the geometric model.
+    """
+
+    pilot_comb: Annotated[int, Field(ge=1, le=48)] = 1
+    """Every ``pilot_comb``-th subcarrier carries a pilot (PRS-like comb). Pilots are power
+    boosted, so one symbol carries the energy of a full grid; the unambiguous delay range is
+    ``num_subcarriers / (pilot_comb * bandwidth_hz)``."""
+    beam_oversampling: Annotated[int, Field(ge=1, le=8)] = 2
+    """DFT codebook oversampling per array dimension: ``O*rows x O*cols`` beams."""
+    sweep_taps: Annotated[int, Field(ge=1, le=64)] = 4
+    """Delay taps (strongest by energy over the array) whose spatial vectors are beamformed on
+    every codebook beam in the sweep; the sweep is coherent over the pilots, so it sees the
+    full post-processing SNR."""
+    estimator: Literal["ml", "esprit"] = "ml"
+    """Delay estimator on the beamformed response: ``ml`` (successive ML extraction with
+    joint least-squares amplitudes, RELAX-style) or ``esprit`` (subspace, forward-backward
+    smoothed). Angles are always refined by 2-D ML on the UPA around the FFT peak."""
+    max_paths: Annotated[int, Field(ge=1, le=32)] = 8
+    """Most multipath components extracted per link before the first one is picked."""
+    false_alarm_prob: Annotated[float, Field(gt=0, lt=1)] = 1e-4
+    """Probability that noise alone crosses the detection threshold somewhere in the delay
+    windows of one link's searched beams; sets the CFAR threshold ``ln(K beams / P_fa)`` on
+    the component SNR (the higher of it and ``detection_snr_db`` applies). A false alarm
+    before the first path is a gross ToA outlier."""
+    delay_beams: Annotated[int, Field(ge=1, le=16)] = 3
+    """Strongest distinct beams (a beamwidth apart) on which the delay search runs; the first
+    path is the earliest one any of them detects, so a LOS outside the strongest beam is
+    found where its own beam sees it (per-beam ToA, as PRS beam sweeps report)."""
+    dynamic_range_db: Annotated[float, Field(gt=0, le=200)] = 30.0
+    """Components weaker than the strongest one of the link by more than this [dB] are not
+    taken as first path (a receiver's usable dynamic range; it keeps fitting residue of an
+    unresolved strong cluster from posing as an early path)."""
+    delay_oversampling: Annotated[int, Field(ge=1, le=64)] = 8
+    """Zero-padding factor of the delay-profile IFFT that seeds the ML refinement."""
+    max_delay_s: PosFloat | None = None
+    """Largest delay the receiver must resolve [s]; checked against the pilot grid. None: the
+    largest detectable traced delay is checked at measurement time."""
+    bs_sync_error_std_s: NonNegFloat = 0.0
+    """Std of each base station's timing error [s], drawn once per BS and run (network
+    synchronisation); it biases that BS's ToAs and enters its reported std."""
+    element_phase_error_std_rad: NonNegFloat = 0.0
+    """Std of the per-element phase calibration error of the BS arrays [rad], drawn once per
+    element and run."""
+    phase_noise_linewidth_hz: NonNegFloat = 0.0
+    """3-dB linewidth of the oscillators' Wiener phase noise [Hz] (0: none); applied in the
+    time domain over the OFDM symbol, so it causes common phase error and ICI."""
+    max_memory_mb: Annotated[float, Field(gt=0, le=1e6)] = 1024.0
+    """Working-set bound of the synthesis [MiB]: links are processed in chunks that fit, and
+    an array whose single link does not fit is an error."""
+
+
 class MeasurementConfig(Strict):
     """How ray-traced paths become measurements (the replaceable measurement layer)."""
 
-    model: Literal["geometric"] = "geometric"
+    model: Literal["geometric", "signal"] = "geometric"
     use: tuple[Literal["toa", "tdoa", "aoa", "aod"], ...] = ("toa", "aoa")
     """Which observables the radio-only positioning uses."""
     clock_offset_std_s: NonNegFloat = 0.0
@@ -173,6 +229,8 @@ class MeasurementConfig(Strict):
     """Floor on the ToA standard deviation [s] (hardware/synchronisation limits)."""
     min_std_angle_rad: NonNegFloat = 0.0
     """Floor on the angle standard deviations [rad] (array calibration limits)."""
+    signal: SignalConfig = SignalConfig()
+    """Settings of the signal-level model (used when ``model: signal``)."""
 
 
 class MaterialOverride(Strict):
@@ -218,6 +276,15 @@ class RadioConfig(Strict):
                              "(fix: lower bandwidth_hz or raise frequency_hz)")
         return self
 
+    @model_validator(mode="after")
+    def _signal_grid(self):
+        if self.measurement.model != "signal":
+            return self
+        from .radio.signal.grid import check_signal_config  # noqa: PLC0415
+
+        check_signal_config(self)   # raises ValueError("... (fix: ...)")
+        return self
+
 
 class PositioningConfig(Strict):
     """Radio-only positioning (weighted least squares / Gauss-Newton)."""
@@ -228,6 +295,223 @@ class PositioningConfig(Strict):
     """Reject one NLOS outlier per epoch by leave-one-out residual tests where redundancy allows."""
     gate_chi2: Annotated[float, Field(gt=0, lt=1)] = 0.99
     max_iterations: Annotated[int, Field(ge=1, le=100)] = 20
+
+
+# --------------------------------------------------------------------------- camera
+class CameraMount(Strict):
+    """Where the camera sits on the UE body (``T_body_cam``).
+
+    Body frame: x forward, y left, z up, origin at the trajectory's pose (``trajectory.height_m``
+    above the road). With zero angles the camera looks along body +x, level (OpenCV camera
+    frame: x right, y down, z forward).
+    """
+
+    position_m: Vec3 = (0.0, 0.0, 0.1)
+    """Camera centre in the body frame [m]; the default puts it 1.6 m above the road for the
+    default 1.5 m trajectory height."""
+    yaw_deg: float = 0.0
+    """Rotation of the optical axis to the left (about body +z) [deg]."""
+    pitch_deg: Annotated[float, Field(ge=-89, le=89)] = 0.0
+    """Down-tilt of the optical axis [deg]; positive looks below the horizon."""
+    roll_deg: float = 0.0
+    """Rotation about the optical axis [deg], clockwise as seen from behind the camera."""
+
+
+class LightingConfig(Strict):
+    """Sun and sky (Mitsuba's Hosek-Wilkie ``sunsky``, or a uniform sky plus a sun)."""
+
+    sky: Literal["sunsky", "uniform"] = "sunsky"
+    sun_elevation_deg: Annotated[float, Field(ge=2, le=90)] = 40.0
+    sun_azimuth_deg: float = 135.0
+    """Direction of the sun seen from the scene, from +x (east) towards +y (north) [deg]."""
+    turbidity: Annotated[float, Field(ge=1, le=10)] = 3.0
+    """Haze of the sunsky model (1 clear ... 10 hazy)."""
+    exposure: Annotated[float, Field(gt=0, le=100)] = 1.0
+    """Multiplier on the automatic exposure (1: white road paint, albedo 0.75, lit by this
+    sun and sky is just below saturation)."""
+    variation: bool = False
+    """Draw sun elevation (15-75 deg), azimuth, turbidity (2-6) and exposure (x0.7-1.3) per
+    sequence from the camera stage's generator (training data with varied light)."""
+
+
+class CameraConfig(Strict):
+    """The camera on the UE: a pinhole (square pixels) rendered with Mitsuba 3.
+
+    Intrinsics follow OpenCV/KITTI: pixel centres at integer coordinates, so the default
+    principal point is ``((width - 1) / 2, (height - 1) / 2)``. Give either ``fov_deg``
+    (horizontal) or ``fx`` (with optional ``fy == fx``, ``cx``, ``cy``).
+    """
+
+    width: Annotated[int, Field(gt=0, le=8192)] = 640
+    height: Annotated[int, Field(gt=0, le=8192)] = 192
+    fov_deg: Annotated[float, Field(gt=1, lt=179)] | None = None
+    """Horizontal field of view [deg]; 90 when neither it nor ``fx`` is given."""
+    fx: PosFloat | None = None
+    """Focal length [px]."""
+    fy: PosFloat | None = None
+    """Must equal ``fx`` (the renderer has square pixels); defaults to ``fx``."""
+    cx: float | None = None
+    cy: float | None = None
+    rate_hz: Annotated[float, Field(gt=0, le=1000)] = 10.0
+    spp: Annotated[int, Field(ge=1, le=4096)] = 4
+    """Samples per pixel."""
+    integrator: Literal["direct", "path", "albedo"] = "direct"
+    """``direct``: sun + sky with shadows (the default, ~0.1 s a 640x192 frame on 2 cores);
+    ``path``: adds inter-reflections (slower); ``albedo``: unlit texture colours (fastest)."""
+    max_depth: Annotated[int, Field(ge=2, le=16)] = 3
+    """Path length of the ``path`` integrator."""
+    mount: CameraMount = CameraMount()
+    stereo_baseline_m: PosFloat | None = None
+    """Distance of a right camera along the left camera's +x [m] (KITTI: 0.54); None: mono."""
+    depth: bool = False
+    """Also write per-pixel z-depth (``depth_2/``, 16-bit PNG, metres x 256, 0 = sky)."""
+    lighting: LightingConfig = LightingConfig()
+    textures: dict[str, str] = {}
+    """Texture per radio material (``brick``, ``concrete``, ...) or surface kind (``ground``,
+    ``roof``, ``furniture``), overriding the defaults; names as in ``docs/camera.md``."""
+    texture_seed: int | None = None
+    """Seed of the procedural textures; defaults to the world's seed."""
+    device: Literal["cpu", "cuda", "auto"] = "cpu"
+    """Mitsuba backend: ``cpu`` (LLVM), ``cuda`` (needs an NVIDIA GPU) or ``auto``."""
+
+    @model_validator(mode="after")
+    def _intrinsics(self):
+        if self.fov_deg is not None and self.fx is not None:
+            raise ValueError("fov_deg: given together with fx (fix: give one of fov_deg or fx)")
+        if self.fx is None and any(v is not None for v in (self.fy, self.cx, self.cy)):
+            raise ValueError("fx: fy/cx/cy given without fx (fix: add fx, or use fov_deg)")
+        if self.fy is not None and abs(self.fy - self.fx) > 1e-9 * self.fx:
+            raise ValueError(f"fy: {self.fy} differs from fx {self.fx}; the renderer has "
+                             "square pixels (fix: set fy equal to fx or drop it)")
+        from .camera.names import TEXTURE_NAMES  # noqa: PLC0415 -- constants only
+
+        for key, name in self.textures.items():
+            if name not in TEXTURE_NAMES:
+                raise ValueError(f"textures.{key}: unknown texture {name!r} (fix: use one of: "
+                                 + ", ".join(sorted(TEXTURE_NAMES)) + ")")
+        return self
+
+
+# --------------------------------------------------------------------------- vo
+class VOConfig(Strict):
+    """Where the visual odometry comes from: a model run on the rendered camera frames, or an
+    external VO/SLAM trajectory file (``method: file``) fused as it is."""
+
+    method: Literal["clstm", "deepvo", "geometric_mono", "geometric_stereo", "file"] = "clstm"
+    checkpoint: str = "default"
+    """Learned methods: a shipped checkpoint name (``default``) or a path."""
+    path: Path | None = None
+    """``file``: a KITTI (12 numbers a line) or TUM (``t x y z qx qy qz qw``) trajectory."""
+    format: Literal["auto", "kitti", "tum"] = "auto"
+    rate_hz: PosFloat | None = None
+    """``file``: frame rate of a KITTI file (default ``camera.rate_hz``, else 10 Hz); checked
+    against a TUM file's time stamps when given."""
+    time_offset_s: float = 0.0
+    """``file``: added to the file's times to put them on the simulation clock [s]; KITTI frame
+    0 is at the trajectory's start plus this offset."""
+    frame: Literal["camera", "body"] = "camera"
+    """``file``: whose poses the file holds: the camera's (OpenCV axes, mounted as
+    ``camera.mount``, as KITTI poses are) or the UE body's."""
+    camera_height_m: PosFloat | None = None
+    """``geometric_mono``: the camera's height above the road that fixes the scale [m]; default
+    ``trajectory.height_m`` plus the mount's z (the true one)."""
+    cov_model: Literal["method", "fixed"] = "method"
+    """Covariance of each VO step handed to the fusion: ``method`` = the method's own (learned:
+    predicted variances, calibrated on validation data; geometric: Gauss-Newton, calibrated on
+    rendered data), times ``cov_scale``; ``fixed`` = diagonal from ``fixed_std_m`` /
+    ``fixed_std_rad`` for every valid step."""
+    cov_scale: PosFloat = 1.0
+    """Multiplies the method's covariance (``cov_model: method``); > 1 makes the fusion trust VO less."""
+    fixed_std_m: PosFloat = 0.05
+    """``cov_model: fixed``: std of each translation component of a step [m]."""
+    fixed_std_rad: PosFloat = 0.002
+    """``cov_model: fixed``: std of each rotation-vector component of a step [rad]."""
+
+    @model_validator(mode="after")
+    def _file(self):
+        if self.method == "file" and self.path is None:
+            raise ValueError("path: method file needs a trajectory file "
+                             "(fix: add vo.path: my_vo.txt)")
+        return self
+
+
+# --------------------------------------------------------------------------- fusion
+class FusionProcessNoise(Strict):
+    """Process noise of the fusion EKF (white-noise intensities, see :class:`fusion.ProcessNoise`)."""
+
+    accel_std_mps2: NonNegFloat = 1.0
+    """Horizontal acceleration noise of the constant-velocity fallback (VO outages) [m/s^2]."""
+    vertical_accel_std_mps2: NonNegFloat = 0.1
+    yaw_accel_std_radps2: NonNegFloat = 0.2
+    """Turn-rate change noise of the fallback [rad/s^2]."""
+    pos_std_m_per_sqrt_s: NonNegFloat = 0.02
+    """Random walk added to each VO prediction [m/sqrt(s)] (what VO's covariance misses)."""
+    yaw_std_rad_per_sqrt_s: NonNegFloat = 0.002
+    scale_std_per_sqrt_s: NonNegFloat = 1.0e-3
+    """Random walk of the monocular VO scale state [1/sqrt(s)]."""
+    clock_std_m_per_sqrt_s: NonNegFloat = 0.0
+    """Random walk of the clock-bias state [m/sqrt(s)] (TDoA with a synchronised UE clock)."""
+    decouple_vertical: bool = True
+    """Ignore the correlation of a VO step's vertical and horizontal errors (level-body model;
+    keeps the road-height aiding from turning VO's vertical drift into forward error)."""
+
+
+class FusionInit(Strict):
+    """Initial state of the fusion EKF."""
+
+    source: Literal["truth", "radio"] = "truth"
+    """``truth``: the true start pose (a known start, as VO-only is anchored), perturbed by a
+    draw from the stated stds; ``radio``: the first radio fix, heading from the fixes' motion."""
+    pos_std_m: PosFloat = 1.0
+    yaw_std_deg: PosFloat = 5.0
+    speed_std_mps: PosFloat = 2.0
+    scale: PosFloat = 1.0
+    """Initial VO scale correction (metric translation = scale x VO translation)."""
+    scale_std: PosFloat = 0.1
+    """Its std; raise it for a monocular VO whose scale is unknown."""
+    min_baseline_m: PosFloat = 5.0
+    """``radio``: distance between fixes that sets the initial heading [m]."""
+
+
+class VOCovarianceConfig(Strict):
+    """The covariance given to the steps of a VO file (``vo.method: file``; a file carries
+    none): per-axis stds that grow with the step, then times ``vo.cov_scale``."""
+
+    trans_std_frac: NonNegFloat = 0.02
+    """Translation std per axis as a share of the step length [-]."""
+    trans_std_min_m: PosFloat = 0.005
+    rot_std_rad: PosFloat = 0.002
+    rot_std_per_rad: NonNegFloat = 0.02
+    """Rotation std per axis added per radian turned [-]."""
+
+
+class FusionConfig(Strict):
+    """The EKF that fuses VO with the radio measurements (``fusion/``, docs/fusion.md)."""
+
+    enabled: bool = True
+    mode: Literal["loose", "tight"] = "tight"
+    """``loose``: radio-only position fixes are the measurements; ``tight``: each base
+    station's ToA/TDoA, AoA (and AoD) enter the filter directly, each through the gate."""
+    use: tuple[Literal["toa", "tdoa", "aoa", "aod"], ...] = ("toa", "aoa")
+    """Observables of the tight mode. ``tdoa`` adds a clock-bias state (estimated per epoch)."""
+    gate_probability: Annotated[float, Field(gt=0, lt=1)] | None = 0.99
+    """A measurement is rejected when its NIS exceeds this chi-square quantile; null: no gate."""
+    huber: bool = False
+    """Down-weight accepted measurements with large NIS (Huber), next to the gate."""
+    huber_k: PosFloat = 1.345
+    recover_after_s: PosFloat | None = 1.0
+    """After this long with every radio measurement rejected, widen the covariance until one
+    passes (null: never)."""
+    smoother: Literal["none", "rts"] = "rts"
+    """``rts``: also a Rauch-Tung-Striebel smoothed trajectory (offline, ``smoothed`` block)."""
+    vo_file_covariance: VOCovarianceConfig = VOCovarianceConfig()
+    """Step covariance of a VO file. Simulated VO brings its own (``vo.cov_model``,
+    ``vo.cov_scale``)."""
+    height_aiding_std_m: PosFloat | None = 0.3
+    """When ``positioning.solve_height`` is false, the known road height enters the filter as a
+    measurement with this std [m] at every radio epoch (null: not used)."""
+    process_noise: FusionProcessNoise = FusionProcessNoise()
+    init: FusionInit = FusionInit()
 
 
 class OutputConfig(Strict):
@@ -244,6 +528,12 @@ class Scenario(Strict):
     trajectory: TrajectoryConfig = DriveTrajectory()
     radio: RadioConfig
     positioning: PositioningConfig = PositioningConfig()
+    camera: CameraConfig | None = None
+    """The camera twin; None (the default): no camera frames are rendered."""
+    vo: VOConfig | None = None
+    """Visual odometry; None (the default): no VO, fusion runs radio + constant velocity."""
+    fusion: FusionConfig = FusionConfig()
+    """The VO + radio EKF; ``fusion.enabled: false`` skips it."""
     output: OutputConfig = OutputConfig()
 
     def digest(self, *sections: str) -> str:
@@ -370,6 +660,10 @@ def _resolve_paths(data: dict, base: Path) -> dict:
             p = Path(sec[key])
             if not p.is_absolute():
                 sec[key] = str((base / p).resolve())
+    vo = data.get("vo")
+    if isinstance(vo, dict) and vo.get("method") == "file" and isinstance(vo.get("path"), str):
+        if not Path(vo["path"]).is_absolute():
+            vo["path"] = str((base / vo["path"]).resolve())
     return data
 
 

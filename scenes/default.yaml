@@ -48,5 +48,26 @@ radio:
 positioning:
   solve_height: false
   robust: true
+camera:                          # the camera twin: textured frames of the same world (docs/camera.md)
+  width: 640                     # KITTI-like aspect; multiples of 64 suit the VO networks
+  height: 192
+  fov_deg: 90                    # horizontal; or fx/cx/cy [px]
+  rate_hz: 10
+  spp: 4
+  integrator: direct             # sun with shadows + sky fill; `path` adds inter-reflections
+  mount: {position_m: [0.0, 0.0, 0.1], pitch_deg: 0}   # 1.6 m above the road
+  stereo_baseline_m: null        # 0.54 for a KITTI-like stereo rig
+  depth: false
+  lighting: {sky: sunsky, sun_elevation_deg: 40, sun_azimuth_deg: 135, turbidity: 3}
+vo:                              # visual odometry on the rendered frames (docs/fusion.md)
+  method: geometric_mono         # clstm | deepvo | geometric_mono | geometric_stereo | file
+  cov_model: method              # the method's own per-step covariance, times cov_scale
+fusion:                          # the VO + radio EKF (docs/fusion.md)
+  mode: tight                    # tight: per-BS ToA + AoA updates; loose: radio position fixes
+  use: [toa, aoa]
+  gate_probability: 0.99         # chi-square gate on each measurement's NIS (NLOS rejection)
+  huber: false
+  smoother: rts                  # also an RTS-smoothed trajectory (the `smoothed` block)
+  init: {source: truth, pos_std_m: 1.0, yaw_std_deg: 5.0}
 output:
   dir: runs

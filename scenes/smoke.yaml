@@ -29,5 +29,12 @@ radio:
     use: [toa, aoa]
     min_std_toa_s: 1.0e-10
     min_std_angle_rad: 0.0035
+camera:                          # a few dozen frames at the default size
+  width: 640
+  height: 192
+  fov_deg: 90
+  rate_hz: 10
+  spp: 4
+vo: {method: geometric_mono}     # VO on the rendered frames, fused with the radio (docs/fusion.md)
 output:
   dir: runs

@@ -1,4 +1,45 @@
 """Visual odometry as a standalone library (numpy, torch, OpenCV; never imports isac_sim).
 
-Filled in by the VO issue; the package exists now so the distribution layout is final.
+- :mod:`vo.preprocess` -- mean-RGB subtraction, resize to multiples of 64, bias-field correction
+  (N4 or homomorphic), 5x5 Gaussian smoothing; batched.
+- :mod:`vo.models` -- the C-LSTM (conv encoder + G-CA global channel attention + stacked LSTM +
+  pose/log-variance head) and the DeepVO baseline (FlowNetS encoder + 2-layer LSTM).
+- :mod:`vo.data` -- KITTI odometry folders (rendered or real), relative-pose labels, sub-sequences.
+- :mod:`vo.train` -- training (Adagrad/Adam, kappa-weighted loss + Gaussian NLL, early stopping,
+  resumable checkpoints).
+- :mod:`vo.learned` -- ``load_model`` / ``LearnedVO.predict`` for inference.
+- :mod:`vo.api` -- ``estimate``, the one entry point over all methods (learned and geometric).
+- :mod:`vo.geometric` -- classical baselines (OpenCV): monocular feature VO with the scale from
+  the camera height (VISO2-M-like) and stereo VO by PnP RANSAC (VISO2-S-like), with covariances.
+- :mod:`vo.kitti_metrics` -- the KITTI devkit's t_rel / r_rel and Umeyama alignment.
+- :mod:`vo.evaluate` -- per-sequence and combined scores, ATE, error curves, the Table-2 table.
+
+Conventions: camera frame OpenCV (x right, y down, z forward); the relative pose of step k is
+``T_rel[k] = inv(T_world_cam[k]) @ T_world_cam[k+1]`` and its 6-vector is
+``[t_x, t_y, t_z, r_x, r_y, r_z]`` with ``r`` the rotation vector (axis * angle) [m, rad].
+
+This module stays import-light (no torch, no cv2), so ``import vo`` is cheap.
 """
+
+from __future__ import annotations
+
+
+class VOInputError(ValueError):
+    """Bad user input to the vo library (a folder, a checkpoint, a size).
+
+    Same shape as ``isac_sim.errors.InputError`` (which vo must not import): ``field`` names the
+    offending item, ``problem`` says what is wrong, ``fix`` what to do. The isac-sim CLI turns it
+    into one line on stderr and exit code 2.
+    """
+
+    def __init__(self, field: str, problem: str, fix: str | None = None):
+        self.field = field
+        self.problem = problem
+        self.fix = fix
+        msg = f"{field}: {problem}"
+        if fix:
+            msg += f" (fix: {fix})"
+        super().__init__(msg)
+
+
+__all__ = ["VOInputError"]

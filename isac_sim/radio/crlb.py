@@ -284,3 +284,64 @@ def peb_m(p_true: np.ndarray, bs_pos: np.ndarray, bs_rot: np.ndarray,
     cov = position_crlb_cov(p_true, bs_pos, bs_rot, std_toa_s, aoa_cov, valid, use=use,
                             solve_height=solve_height, clock_bias=clock_bias)
     return np.sqrt(np.trace(cov, axis1=-2, axis2=-1))
+
+
+# --------------------------------------------------------------------------- signal model
+def pilot_delay_std_s(snr_per_pilot_lin: np.ndarray | float, freqs_hz: np.ndarray
+                      ) -> np.ndarray:
+    """Return the delay CRLB std [s] for pilots at ``freqs_hz (K,)`` [Hz] with per-pilot SNR
+    ``snr_per_pilot_lin`` (linear, after beamforming), unknown complex gain:
+    ``1 / sqrt(8 pi^2 SNR sum_k (f_k - mean f)^2)``. Equals :func:`toa_std_s` with
+    ``SNR_post = K SNR`` for an evenly spaced grid; holds for any pilot pattern."""
+    f = np.asarray(freqs_hz, dtype=float)
+    s2 = np.sum((f - f.mean()) ** 2)
+    snr = np.maximum(np.asarray(snr_per_pilot_lin, dtype=float), 0.0)
+    with np.errstate(divide="ignore"):
+        info = 8.0 * np.pi ** 2 * snr * s2
+        return np.where(info > 0, 1.0 / np.sqrt(np.where(info > 0, info, 1.0)), np.inf)
+
+
+def _angle_phase_derivs(theta, phi, yz):
+    """``d phase_m / d (theta, phi)`` ``(*, M, 2)`` [rad/rad] of a UPA (phase 2 pi (u y + v z))."""
+    st, ct, sp, cp = np.sin(theta), np.cos(theta), np.sin(phi), np.cos(phi)
+    du = np.stack([ct * sp, st * cp], -1)               # d u / d (theta, phi)
+    dv = np.stack([-st, np.zeros_like(st)], -1)         # d v / d (theta, phi)
+    y, z = yz[:, 0], yz[:, 1]
+    return 2 * np.pi * (y[:, None] * du[..., None, :] + z[:, None] * dv[..., None, :])
+
+
+def signal_fim(snr_sample_lin: np.ndarray | float, freqs_hz: np.ndarray, bs_yz: np.ndarray,
+               theta_bs: np.ndarray, phi_bs: np.ndarray, ue_yz: np.ndarray | None = None,
+               theta_ue: np.ndarray | None = None, phi_ue: np.ndarray | None = None
+               ) -> np.ndarray:
+    """Return the Fisher information ``(*, q, q)`` of ``(tau, theta_bs, phi_bs[, theta_ue,
+    phi_ue])`` for one path observed at every pilot and element pair, complex gain unknown.
+
+    Model ``mu[k, m, n] = alpha exp(-j 2 pi f_k tau) exp(j 2 pi (u y_m + v z_m))
+    exp(j 2 pi (u' y'_n + v' z'_n))`` in unit noise, ``snr_sample_lin = |alpha|^2`` (per pilot
+    and element pair). ``bs_yz (M, 2)``/``ue_yz (Mu, 2)`` element positions [wavelengths];
+    ``q = 5`` when ``ue_yz`` has more than one element, else 3. Units: s^-2, rad^-2 and
+    s^-1 rad^-1. Eliminating the gain (Schur complement over Re/Im alpha) leaves
+    ``J = 2 |alpha|^2 sum (psi - mean psi)(psi - mean psi)^T`` over the grid, ``psi`` the phase
+    derivatives; delay and the angles of either array enter separate index sums, so the
+    cross terms vanish for *any* pilot pattern and array (the mean is subtracted per sum).
+    """
+    f = np.asarray(freqs_hz, dtype=float)
+    snr = np.asarray(snr_sample_lin, dtype=float)
+    K, M = f.size, bs_yz.shape[0]
+    Mu = 1 if ue_yz is None else ue_yz.shape[0]
+    with_ue = Mu > 1
+    q = 5 if with_ue else 3
+    shape = np.broadcast_shapes(snr.shape, np.shape(theta_bs), np.shape(phi_bs))
+    J = np.zeros(shape + (q, q))
+    fc = f - f.mean()
+    J[..., 0, 0] = 2 * snr * M * Mu * np.sum((2 * np.pi * fc) ** 2)
+    d = _angle_phase_derivs(np.asarray(theta_bs, float), np.asarray(phi_bs, float), bs_yz)
+    d = d - d.mean(axis=-2, keepdims=True)
+    J[..., 1:3, 1:3] = (2 * snr * K * Mu)[..., None, None] * np.einsum("...mi,...mj->...ij", d, d)
+    if with_ue:
+        e = _angle_phase_derivs(np.asarray(theta_ue, float), np.asarray(phi_ue, float), ue_yz)
+        e = e - e.mean(axis=-2, keepdims=True)
+        J[..., 3:5, 3:5] = (2 * snr * K * M)[..., None, None] * np.einsum("...mi,...mj->...ij",
+                                                                          e, e)
+    return J

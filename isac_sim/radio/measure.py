@@ -62,8 +62,16 @@ def _with_floor(cov, floor):
 
 
 def measure(table: PathTable, radio, rng: np.random.Generator) -> RadioMeasurements:
-    """Return noisy first-path measurements for every (epoch, base station) link."""
+    """Return noisy first-path measurements for every (epoch, base station) link.
+
+    Dispatches on ``radio.measurement.model``: ``geometric`` (this module) or ``signal``
+    (:func:`isac_sim.radio.signal.measure_signal`, same result type).
+    """
     m = radio.measurement
+    if m.model == "signal":
+        from .signal import measure_signal  # noqa: PLC0415
+
+        return measure_signal(table, radio, rng)
     E, B = table.num_epochs, len(table.bs_names)
     df = table.paths
     n0 = noise_power_dbm(radio.bandwidth_hz, radio.noise_figure_db, radio.temperature_k)
@@ -153,6 +161,10 @@ def measurements_frame(meas: RadioMeasurements, peb_m: np.ndarray | None = None)
                  "aod_phi_rad", "std_aod_theta_rad", "std_aod_phi_rad", "corr_aod", "snr_db",
                  "bias_m"):
         cols[name] = getattr(meas, name).ravel()
+    for name in ("k_factor_db", "los_hint", "crlb_std_toa_s", "crlb_std_aoa_theta_rad",
+                 "crlb_std_aoa_phi_rad", "crlb_corr_aoa"):   # signal model only
+        if getattr(meas, name, None) is not None:
+            cols[name] = getattr(meas, name).ravel()
     cols["clock_offset_s"] = meas.clock_offset_s[ee.ravel()]
     if peb_m is not None:
         cols["peb_m"] = peb_m[ee.ravel()]

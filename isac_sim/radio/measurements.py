@@ -49,6 +49,14 @@ class RadioMeasurements:
     los: np.ndarray                 # (E, B) bool: first path is the line of sight
     clock_offset_s: np.ndarray      # (E,) UE clock offset added to every ToA [s]
     bias_m: np.ndarray              # (E, B) c * (true first-path delay) - geometric distance [m]
+    # ---- optional: filled by the signal-level model (``model: signal``), None otherwise
+    k_factor_db: np.ndarray | None = None      # (E, B) estimated first-path / rest power [dB]
+    los_hint: np.ndarray | None = None         # (E, B) bool, receiver's LOS guess (K >= 0 dB)
+    crlb_std_toa_s: np.ndarray | None = None   # (E, B) CRLB at the true first path's SNR [s]
+    crlb_std_aoa_theta_rad: np.ndarray | None = None  # (E, B) [rad], same path
+    crlb_std_aoa_phi_rad: np.ndarray | None = None    # (E, B) [rad]
+    crlb_corr_aoa: np.ndarray | None = None           # (E, B)
+    notes: tuple[str, ...] = ()                # warnings of the measurement model, for reports
 
     @property
     def num_epochs(self) -> int:
@@ -63,7 +71,7 @@ class RadioMeasurements:
         kw = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("bs_names", "bs_pos_m", "bs_rot"):
+            if f.name in ("bs_names", "bs_pos_m", "bs_rot", "notes") or v is None:
                 kw[f.name] = v
             else:
                 kw[f.name] = v[idx]

@@ -1,0 +1,219 @@
+"""Measurement models: each a pure pair ``h(x)``, ``H(x)`` with its noise ``R`` and residual.
+
+A model is built per measurement (it carries the base station's geometry and the measurement's
+covariance), and passed to the filter's update, filterpy style. Conventions:
+
+- angles follow Sionna: zenith ``theta = atan2(hypot(d_x, d_y), d_z)`` from local +z, azimuth
+  ``phi = atan2(d_y, d_x)`` from local +x, of a direction ``d`` in the measuring array's frame;
+- a base station's ``R_world_array`` (3, 3) has the array's local axes as columns, so a world
+  direction ``d`` is ``R_world_array.T @ d`` there;
+- AoA is measured at the base station (direction BS -> UE), AoD at the UE in its body frame
+  (direction UE -> BS, as Sionna's receive angles of the reciprocal downlink);
+- ranges are in metres (``c * toa``); the clock bias state is a range too.
+
+Every residual wraps azimuth differences to ``[-pi, pi)``. Jacobians are with respect to the whole
+state (:mod:`fusion.state`), zero where a state does not enter.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .errors import UnknownMeasurementError
+from .state import CLOCK, POS, SCALE, VEL, YAW, YAW_RATE, check_covariance, drot_z, rot_z, wrap_angle
+
+
+def angles_of(d: np.ndarray) -> np.ndarray:
+    """Return ``(theta, phi)`` [rad] (2,) of a direction ``d`` (3,) in its own frame."""
+    return np.array([np.arctan2(np.hypot(d[0], d[1]), d[2]), np.arctan2(d[1], d[0])])
+
+
+def angles_jacobian(d: np.ndarray) -> np.ndarray:
+    """Return ``d (theta, phi) / d d`` (2, 3) [rad/m]; singular on the local z axis."""
+    x, y, z = d
+    q2 = x * x + y * y
+    q = np.sqrt(q2)
+    r2 = q2 + z * z
+    return np.array([[x * z / (q * r2), y * z / (q * r2), -q / r2],
+                     [-y / q2, x / q2, 0.0]])
+
+
+class MeasurementModel:
+    """Base: ``kind``, ``dim``, noise ``R (dim, dim)``, ``h(x) (dim,)``, ``H(x) (dim, n)``.
+
+    ``source`` names where the measurement came from (a base-station index or name) for the gate
+    log. ``angle_rows`` lists the rows whose residual is wrapped.
+    """
+
+    kind = "base"
+    angle_rows: tuple[int, ...] = ()
+
+    def __init__(self, R, *, source: Any = None):
+        self.R = check_covariance(R, f"{self.kind} measurement (source {source})", dim=self.dim)
+        self.source = source
+
+    dim = 0
+
+    def h(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def H(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def residual(self, z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+        """Return ``z - h(x)`` with the rows in ``angle_rows`` wrapped to ``[-pi, pi)``."""
+        y = np.asarray(z, dtype=float).reshape(-1) - np.asarray(hx, dtype=float).reshape(-1)
+        for i in self.angle_rows:
+            y[i] = wrap_angle(y[i])
+        return y
+
+
+class ToA(MeasurementModel):
+    """Range to a base station, ``||p - s||`` [m] (synchronised clocks). ``std_m`` [m]."""
+
+    kind = "toa"
+    dim = 1
+
+    def __init__(self, bs_pos_m, std_m: float, *, source=None):
+        self.s = np.asarray(bs_pos_m, dtype=float)
+        super().__init__(np.array([[float(std_m) ** 2]]), source=source)
+
+    def h(self, x):
+        return np.array([np.linalg.norm(x[POS] - self.s)])
+
+    def H(self, x):
+        J = np.zeros((1, len(x)))
+        d = x[POS] - self.s
+        J[0, POS] = d / np.linalg.norm(d)
+        return J
+
+
+class TDoA(ToA):
+    """Pseudorange ``||p - s|| + clock`` [m] with the shared clock-bias state (TDoA by
+    estimating the bias jointly, which equals differencing against a reference)."""
+
+    kind = "tdoa"
+
+    def h(self, x):
+        if len(x) <= CLOCK:
+            raise UnknownMeasurementError("tdoa: the state has no clock-bias entry",
+                                          "build the filter with StateLayout(clock=True)")
+        return np.array([np.linalg.norm(x[POS] - self.s) + x[CLOCK]])
+
+    def H(self, x):
+        J = super().H(x)
+        J[0, CLOCK] = 1.0
+        return J
+
+
+class AoA(MeasurementModel):
+    """Zenith and azimuth [rad] of the UE seen from a base-station array ``(s, R_world_array)``.
+    ``cov_rad2`` (2, 2) over ``(theta, phi)``."""
+
+    kind = "aoa"
+    dim = 2
+    angle_rows = (1,)
+
+    def __init__(self, bs_pos_m, R_world_array, cov_rad2, *, source=None):
+        self.s = np.asarray(bs_pos_m, dtype=float)
+        self.Rwa = np.asarray(R_world_array, dtype=float)
+        super().__init__(cov_rad2, source=source)
+
+    def h(self, x):
+        return angles_of(self.Rwa.T @ (x[POS] - self.s))
+
+    def H(self, x):
+        J = np.zeros((2, len(x)))
+        J[:, POS] = angles_jacobian(self.Rwa.T @ (x[POS] - self.s)) @ self.Rwa.T
+        return J
+
+
+class AoD(MeasurementModel):
+    """Zenith and azimuth [rad] of the base station ``s`` seen from the UE, in the body frame
+    (level body at the state's yaw). ``cov_rad2`` (2, 2) over ``(theta, phi)``."""
+
+    kind = "aod"
+    dim = 2
+    angle_rows = (1,)
+
+    def __init__(self, bs_pos_m, cov_rad2, *, source=None):
+        self.s = np.asarray(bs_pos_m, dtype=float)
+        super().__init__(cov_rad2, source=source)
+
+    def h(self, x):
+        return angles_of(rot_z(x[YAW]).T @ (self.s - x[POS]))
+
+    def H(self, x):
+        Rt = rot_z(x[YAW]).T
+        w = self.s - x[POS]
+        Ja = angles_jacobian(Rt @ w)
+        J = np.zeros((2, len(x)))
+        J[:, POS] = -Ja @ Rt
+        J[:, YAW] = Ja @ (drot_z(x[YAW]).T @ w)
+        return J
+
+
+class PositionFix(MeasurementModel):
+    """A position fix (loose coupling): ``p[dims]`` [m] with covariance ``cov_m2`` over ``dims``
+    (``(0, 1)`` when the fix's height was taken as known); ``num_sources`` base stations made it."""
+
+    kind = "position"
+
+    def __init__(self, cov_m2, *, dims=(0, 1, 2), source=None, num_sources: int = 1):
+        self.dims = tuple(int(d) for d in dims)
+        self.dim = len(self.dims)
+        self.num_sources = int(num_sources)
+        """How many independent sources (base stations) the fix rests on."""
+        super().__init__(cov_m2, source=source)
+
+    def h(self, x):
+        return x[POS][list(self.dims)].copy()
+
+    def H(self, x):
+        J = np.zeros((self.dim, len(x)))
+        for r, d in enumerate(self.dims):
+            J[r, d] = 1.0
+        return J
+
+
+class VOIncrement(MeasurementModel):
+    """A VO step used as a measurement (instead of as the prediction's input): the body-frame
+    translation in VO units and the heading change over ``dt_s``, predicted from the state's
+    velocity and turn rate, ``[rot_z(yaw).T v dt / scale, yaw_rate dt]``. ``cov`` (4, 4)."""
+
+    kind = "vo"
+    dim = 4
+    angle_rows = (3,)
+
+    def __init__(self, dt_s: float, cov, *, source=None):
+        self.dt = float(dt_s)
+        super().__init__(cov, source=source)
+
+    def h(self, x):
+        t = rot_z(x[YAW]).T @ x[VEL] * self.dt / x[SCALE]
+        return np.concatenate([t, [x[YAW_RATE] * self.dt]])
+
+    def H(self, x):
+        Rt = rot_z(x[YAW]).T
+        s, dt, v = x[SCALE], self.dt, x[VEL]
+        J = np.zeros((4, len(x)))
+        J[:3, VEL] = Rt * dt / s
+        J[:3, YAW] = drot_z(x[YAW]).T @ v * dt / s
+        J[:3, SCALE] = -Rt @ v * dt / s ** 2
+        J[3, YAW_RATE] = dt
+        return J
+
+
+MODELS = {m.kind: m for m in (ToA, TDoA, AoA, AoD, PositionFix, VOIncrement)}
+
+
+def make_model(kind: str, /, **kwargs) -> MeasurementModel:
+    """Return the model of measurement type ``kind`` (one of :data:`MODELS`) built from ``kwargs``."""
+    try:
+        cls = MODELS[kind]
+    except KeyError:
+        raise UnknownMeasurementError(f"unknown measurement type {kind!r}",
+                                      f"use one of {sorted(MODELS)}") from None
+    return cls(**kwargs)

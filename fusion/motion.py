@@ -1,0 +1,203 @@
+"""Motion models of the prediction step: VO-driven dead reckoning and a constant-velocity fallback.
+
+Both return the predicted state, the state-transition Jacobian ``F`` (n, n) and the process noise
+``Q`` (n, n), so the filter can propagate ``P = F P F^T + Q`` and the RTS smoother can reuse ``F``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .errors import InconsistentRatesError, NotPositiveDefiniteError
+from .state import POS, SCALE, VEL, YAW, YAW_RATE, drot_z, rot_z
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """Process noise densities of the models (white-noise intensities).
+
+    - ``accel_std_mps2`` / ``vertical_accel_std_mps2`` [m/s^2]: acceleration noise of the
+      constant-velocity fallback, horizontal and vertical;
+    - ``yaw_accel_std_radps2`` [rad/s^2]: turn-rate change noise of the fallback;
+    - ``pos_std_m_per_sqrt_s`` [m/sqrt(s)], ``yaw_std_rad_per_sqrt_s`` [rad/sqrt(s)]: extra random
+      walk added to the VO prediction (what the level-body assumption and VO's own covariance miss);
+    - ``scale_std_per_sqrt_s`` [1/sqrt(s)]: random walk of the VO scale state;
+    - ``clock_std_m_per_sqrt_s`` [m/sqrt(s)]: random walk of the clock-bias state;
+    - ``decouple_vertical``: drop the correlation between the vertical and the horizontal part
+      of each VO step's translation error. The state is a level body on a road, whose height
+      is its own process (and often aided by the known road height); a monocular VO's steps
+      correlate their vertical with their forward error (a pitch error tilts the direction of
+      travel), and with those correlations a road-height update would turn the VO's vertical
+      drift into a loss of forward distance.
+    """
+
+    accel_std_mps2: float = 1.0
+    vertical_accel_std_mps2: float = 0.1
+    yaw_accel_std_radps2: float = 0.2
+    pos_std_m_per_sqrt_s: float = 0.02
+    yaw_std_rad_per_sqrt_s: float = 0.002
+    scale_std_per_sqrt_s: float = 1e-3
+    clock_std_m_per_sqrt_s: float = 0.0
+    decouple_vertical: bool = True
+
+
+def heading_change(rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the heading change [rad] ``(N,)`` of rotations given as rotation vectors ``(N, 3)``,
+    and its Jacobian with respect to the rotation vector ``(N, 3)`` (central differences)."""
+    r = np.atleast_2d(np.asarray(rotvec, dtype=float))
+
+    def yaw(rv):
+        M = Rotation.from_rotvec(rv).as_matrix()
+        return np.arctan2(M[:, 1, 0], M[:, 0, 0])
+
+    dpsi = yaw(r)
+    eps = 1e-6
+    J = np.empty_like(r)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = eps
+        J[:, k] = np.angle(np.exp(1j * (yaw(r + e) - yaw(r - e)))) / (2 * eps)
+    return dpsi, J
+
+
+@dataclass(frozen=True)
+class VOIncrements:
+    """Relative poses of a VO stream in the **body** frame.
+
+    ``t_s (N,)`` frame times [s]; ``T_rel (N-1, 4, 4)`` pose of frame ``k+1`` in frame ``k``
+    (translation in VO units: metres times an unknown scale for monocular VO); ``cov (N-1, 6, 6)``
+    covariance of ``[t_x, t_y, t_z, r_x, r_y, r_z]`` (translation [VO units], rotation vector
+    [rad]); ``valid (N-1,)`` False where VO failed (those steps are skipped).
+    """
+
+    t_s: np.ndarray
+    T_rel: np.ndarray
+    cov: np.ndarray
+    valid: np.ndarray
+
+    def __post_init__(self):
+        t = np.asarray(self.t_s, dtype=float)
+        T = np.asarray(self.T_rel, dtype=float)
+        C = np.asarray(self.cov, dtype=float)
+        v = np.asarray(self.valid, dtype=bool)
+        n = len(t) - 1
+        if t.ndim != 1 or n < 1 or T.shape != (n, 4, 4) or C.shape != (n, 6, 6) or v.shape != (n,):
+            raise InconsistentRatesError(
+                f"VO increments: t_s {t.shape}, T_rel {T.shape}, cov {C.shape}, valid {v.shape}; "
+                "want (N,), (N-1, 4, 4), (N-1, 6, 6), (N-1,) with N >= 2",
+                "give one relative pose and covariance per pair of consecutive frames")
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            k = int(np.flatnonzero(~(np.diff(t) > 0))[0]) if np.any(~(np.diff(t) > 0)) else 0
+            raise InconsistentRatesError(
+                f"VO frame times do not increase strictly (at frame {k + 1})",
+                "give one time stamp per frame, strictly increasing")
+        for k in np.flatnonzero(v):
+            if not np.isfinite(T[k]).all():
+                raise NotPositiveDefiniteError(f"VO step {k}: relative pose holds nan/inf",
+                                               "mark the step invalid instead")
+            ev = np.linalg.eigvalsh(0.5 * (C[k] + C[k].T))
+            if not (np.isfinite(C[k]).all() and ev.min() > 0):
+                raise NotPositiveDefiniteError(
+                    f"VO step {k}: 6x6 covariance is not positive definite "
+                    f"(smallest eigenvalue {ev.min():.3g})",
+                    "give positive variances (or a configured VO covariance)")
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "T_rel", T)
+        object.__setattr__(self, "cov", 0.5 * (C + np.swapaxes(C, 1, 2)))
+        object.__setattr__(self, "valid", v)
+        dpsi, J = heading_change(Rotation.from_matrix(T[:, :3, :3]).as_rotvec()
+                                 if n else np.zeros((0, 3)))
+        object.__setattr__(self, "dyaw_rad", dpsi)
+        object.__setattr__(self, "dyaw_jac", J)
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    @property
+    def translation(self) -> np.ndarray:
+        """Body-frame translations ``(N-1, 3)`` [VO units]."""
+        return self.T_rel[:, :3, 3]
+
+
+def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: ProcessNoise
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(x', F, Q)`` after the fraction ``frac`` in (0, 1] of VO step ``k``.
+
+    ``p' = p + frac * scale * R_z(yaw) t``, ``yaw' = yaw + frac * dyaw``; the velocity and turn
+    rate are reset to the step's (``scale R_z(yaw) t / T``, ``dyaw / T`` over its duration ``T``).
+    A fraction of a step carries ``frac`` of its covariance (the step's error taken as growing
+    like a random walk over it), so splitting a step at a radio epoch keeps its total.
+    """
+    n = len(x)
+    T = inc.t_s[k + 1] - inc.t_s[k]
+    dt = frac * T
+    t = inc.translation[k]
+    J = inc.dyaw_jac[k]
+    C = inc.cov[k]
+    Ctt, Ctr, Crr = C[:3, :3], C[:3, 3:], C[3:, 3:]
+    yaw, s = x[YAW], x[SCALE]
+    Rz, dRz = rot_z(yaw), drot_z(yaw)
+
+    xn = x.copy()
+    xn[POS] = x[POS] + frac * s * (Rz @ t)
+    xn[YAW] = x[YAW] + frac * inc.dyaw_rad[k]
+    xn[VEL] = s * (Rz @ t) / T
+    xn[YAW_RATE] = inc.dyaw_rad[k] / T
+
+    F = np.eye(n)
+    F[POS, YAW] = frac * s * (dRz @ t)
+    F[POS, SCALE] = frac * (Rz @ t)
+    F[VEL, VEL] = 0.0
+    F[VEL, YAW] = s * (dRz @ t) / T
+    F[VEL, SCALE] = (Rz @ t) / T
+    F[YAW_RATE, YAW_RATE] = 0.0
+
+    Q = np.zeros((n, n))
+    A = s * Rz
+    Ctt_w, Ctr_w = A @ Ctt @ A.T, A @ Ctr @ J     # world-frame translation blocks
+    if q.decouple_vertical:
+        Ctt_w[2, :2] = Ctt_w[:2, 2] = 0.0
+        Ctr_w = Ctr_w.copy()
+        Ctr_w[2] = 0.0
+    Q[POS, POS] = frac * Ctt_w + np.eye(3) * q.pos_std_m_per_sqrt_s ** 2 * dt
+    Q[POS, YAW] = frac * Ctr_w
+    Q[YAW, POS] = Q[POS, YAW]
+    Q[YAW, YAW] = frac * (J @ Crr @ J) + q.yaw_std_rad_per_sqrt_s ** 2 * dt
+    Q[VEL, VEL] = Ctt_w / T ** 2
+    Q[VEL, YAW_RATE] = Ctr_w / T ** 2
+    Q[YAW_RATE, VEL] = Q[VEL, YAW_RATE]
+    Q[YAW_RATE, YAW_RATE] = (J @ Crr @ J) / T ** 2
+    _add_bias_noise(Q, dt, q)
+    return xn, F, Q
+
+
+def predict_cv(x: np.ndarray, dt: float, q: ProcessNoise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(x', F, Q)`` of the constant-velocity, constant-turn-rate fallback over ``dt`` [s].
+
+    Each position axis and the heading form a (position, rate) pair driven by white acceleration
+    noise: ``Q = sigma^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]``.
+    """
+    n = len(x)
+    F = np.eye(n)
+    F[POS, VEL] = np.eye(3) * dt
+    F[YAW, YAW_RATE] = dt
+    xn = F @ x
+    Q = np.zeros((n, n))
+    for (ip, iv), sig in zip(((0, 4), (1, 5), (2, 6), (YAW, YAW_RATE)),
+                             (q.accel_std_mps2, q.accel_std_mps2, q.vertical_accel_std_mps2,
+                              q.yaw_accel_std_radps2)):
+        s2 = sig ** 2
+        Q[ip, ip] = s2 * dt ** 3 / 3
+        Q[ip, iv] = Q[iv, ip] = s2 * dt ** 2 / 2
+        Q[iv, iv] = s2 * dt
+    _add_bias_noise(Q, dt, q)
+    return xn, F, Q
+
+
+def _add_bias_noise(Q: np.ndarray, dt: float, q: ProcessNoise) -> None:
+    Q[SCALE, SCALE] += q.scale_std_per_sqrt_s ** 2 * dt
+    if Q.shape[0] > SCALE + 1:
+        Q[SCALE + 1, SCALE + 1] += q.clock_std_m_per_sqrt_s ** 2 * dt

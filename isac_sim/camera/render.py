@@ -1,0 +1,546 @@
+"""Render camera frames of a world along a trajectory with Mitsuba 3, cached on disk.
+
+:class:`FrameRenderer` holds one loaded, textured Mitsuba scene with a left (and right) sensor
+and renders a frame for any camera pose: only the sensors' ``to_world`` changes between frames,
+which Mitsuba updates without recompiling. :func:`render_sequence` renders every camera epoch
+of a trajectory into a KITTI odometry folder in the frame cache, keyed by a hash of exactly what
+the render reads (world content, textures, camera config, resolved lighting, camera poses and
+times), written atomically (:func:`isac_sim.world.build.materialise`).
+
+Determinism: every frame's sampler seed is its camera-epoch index, the films use a box filter
+(each sample lands in one pixel only) and the light calibrations are rounded; the same inputs
+give the same PNGs, byte for byte.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..poses import Trajectory
+from .model import PinholeCamera, camera_from_config, mount_transform, right_of
+
+RENDER_VERSION = 1
+"""Bump when the renderer's output changes for the same inputs: part of the cache key."""
+
+TARGET_WHITE = 1.25
+"""Linear value a white horizontal surface lit by the sun and sky maps to (before
+``lighting.exposure``): road paint (albedo 0.75) lands just below saturation."""
+MAX_LANES = 1 << 23
+"""Most samples one Mitsuba pass traces; more samples per pixel are rendered in passes."""
+BYTES_PER_LANE = 400
+"""Upper estimate of Mitsuba's working memory per traced sample (wavefront state) [B]."""
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+BYTES_PER_PIXEL = 256
+"""Films, AOVs and numpy copies of one frame per pixel [B] (10 float channels, a few times)."""
+CV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
+"""Mitsuba's camera looks along +z with x left and y up; OpenCV's has x right, y down."""
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Resolved lighting of one sequence: unit ``sun_dir`` (3,) towards the sun (world ENU)."""
+
+    sky: str
+    sun_dir: tuple[float, float, float]
+    turbidity: float
+    exposure: float
+
+    def as_dict(self) -> dict:
+        return {"sky": self.sky, "sun_dir": [round(float(v), 12) for v in self.sun_dir],
+                "turbidity": round(float(self.turbidity), 12),
+                "exposure": round(float(self.exposure), 12)}
+
+
+def resolve_lighting(cfg, rng: np.random.Generator | None = None) -> Lighting:
+    """Return the sequence's lighting from a :class:`~isac_sim.scenario.LightingConfig`.
+
+    With ``cfg.variation`` the sun elevation (15-75 deg), azimuth (any), turbidity (2-6) and
+    exposure (x0.7-1.3) are drawn from ``rng`` (required then).
+    """
+    el, az, turb, expo = cfg.sun_elevation_deg, cfg.sun_azimuth_deg, cfg.turbidity, cfg.exposure
+    if cfg.variation:
+        if rng is None:
+            raise ValueError("lighting.variation needs a generator")
+        el = rng.uniform(15.0, 75.0)
+        az = rng.uniform(0.0, 360.0)
+        turb = rng.uniform(2.0, 6.0)
+        expo = expo * rng.uniform(0.7, 1.3)
+    e, a = np.radians(el), np.radians(az)
+    d = (np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e))
+    return Lighting(cfg.sky, tuple(float(v) for v in d), float(turb), float(expo))
+
+
+def _sky(light: Lighting, *, sun_scale: float = 1.0, sky_scale: float = 1.0) -> dict:
+    # Mitsuba's sunsky is z-up, like the world (measured: a sun on the x-y plane sets).
+    return {"type": "sunsky", "sun_direction": list(light.sun_dir), "turbidity": light.turbidity,
+            "sun_scale": sun_scale, "sky_scale": sky_scale}
+
+
+def _white_plane_radiance(mi, emitter: dict) -> np.ndarray:
+    """Return the RGB radiance of a white diffuse horizontal plane lit by ``emitter``."""
+    d = {"type": "scene", "light": emitter,
+         "plane": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale(1e4),
+                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [1.0] * 3}}},
+         "cam": {"type": "perspective", "fov": 20,
+                 "to_world": mi.ScalarTransform4f().look_at([0, 0, 10], [0, 0, 0], [0, 1, 0]),
+                 "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                          "rfilter": {"type": "box"}},
+                 "sampler": {"type": "independent", "sample_count": 256}}}
+    img = np.array(mi.render(mi.load_dict(d), integrator=mi.load_dict({"type": "direct"}),
+                             spp=256, seed=0), float)
+    # rounded to 6 digits: float sums in Mitsuba's parallel film need not repeat to the bit
+    return np.array([float(f"{v:.6g}") for v in img[..., :3].reshape(-1, 3).mean(axis=0)])
+
+
+@dataclass(frozen=True)
+class SkyLight:
+    """The sunsky model reduced to what the ``direct`` renderer uses: the radiance [RGB] of a
+    white horizontal plane lit by the sun alone (``sun_h``) and by the sky alone (``sky_h``)."""
+
+    sun_h: np.ndarray
+    sky_h: np.ndarray
+
+
+def sky_light(mi, light: Lighting) -> SkyLight:
+    """Measure :class:`SkyLight` of ``light`` (two tiny Mitsuba renders)."""
+    if light.sky == "uniform":
+        # a fixed clear-sky split of a horizontal irradiance of 1: ~75 % sun, ~25 % blue sky
+        return SkyLight(np.array([0.80, 0.78, 0.72]) / np.pi,
+                        np.array([0.17, 0.22, 0.32]) / np.pi)
+    return SkyLight(_white_plane_radiance(mi, _sky(light, sky_scale=0.0)),
+                    _white_plane_radiance(mi, _sky(light, sun_scale=0.0)))
+
+
+def available_memory() -> int | None:
+    """Return the memory [B] new allocations can get now (Linux ``MemAvailable``, which counts
+    reclaimable page cache; elsewhere the free physical pages), or None if unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(cam: PinholeCamera, spp: int, *, avail_bytes: int | None = None) -> None:
+    """Raise InputError when one frame cannot be rendered in the memory this machine has
+    (``avail_bytes``, default: the free physical memory now)."""
+    lanes = cam.width * cam.height * min(spp, max(1, MAX_LANES // (cam.width * cam.height)))
+    need = lanes * BYTES_PER_LANE + cam.width * cam.height * BYTES_PER_PIXEL
+    avail = available_memory() if avail_bytes is None else avail_bytes
+    if avail is None:
+        return
+    if need > 0.8 * avail:
+        raise InputError("camera.width", f"{cam.width}x{cam.height} needs about "
+                         f"{need / 2**30:.1f} GiB to render, {avail / 2**30:.1f} GiB is free",
+                         "lower camera.width/camera.height")
+
+
+class FrameRenderer:
+    """A textured world loaded in Mitsuba with the camera rig; renders frames at given poses.
+
+    ``world`` a :class:`~isac_sim.world.model.World`, ``cfg`` a
+    :class:`~isac_sim.scenario.CameraConfig`, ``texture_seed`` the seed of the procedural
+    textures, ``lighting`` from :func:`resolve_lighting`.
+    """
+
+    def __init__(self, world, cfg, *, texture_seed: int, lighting: Lighting):
+        from ..llvm import use_variant  # noqa: PLC0415
+        from .visual import assign, scene_shapes  # noqa: PLC0415
+
+        self.cfg = cfg
+        self.cam = camera_from_config(cfg)
+        check_memory(self.cam, cfg.spp)
+        self.mi = mi = use_variant("rgb", device=cfg.device)
+        self.assignment = assign(world, cfg, seed=texture_seed)
+        self.lighting = lighting
+        self.light = sky_light(mi, lighting)
+        self.passes = self._passes(cfg.spp)
+        sides = ("left", "right") if cfg.stereo_baseline_m else ("left",)
+        d = {"type": "scene"}
+        d.update(scene_shapes(mi, world, self.assignment, seed=texture_seed))
+        sun_dir = np.asarray(lighting.sun_dir)
+        if cfg.integrator == "path":
+            d["sky"] = _sky(lighting) if lighting.sky == "sunsky" else {
+                "type": "constant", "radiance": {"type": "rgb", "value": self.light.sky_h.tolist()}}
+            if lighting.sky == "uniform":
+                d["sun"] = self._sun(sun_dir)
+        elif cfg.integrator == "direct":
+            d["sun"] = self._sun(sun_dir)
+        # distinct initial poses: Mitsuba merges plugins whose properties are identical
+        d.update({f"cam_{s}": self._sensor(self.passes[0], i) for i, s in enumerate(sides)})
+        self.scene = mi.load_dict(d)
+        self.params = mi.traverse(self.scene)
+        self.sensors = {s.id(): s for s in self.scene.sensors()}
+        # the sky seen by the camera, rendered alone (noise-free: camera rays evaluate it)
+        # (a uniform sky of radiance L lights a white horizontal plane to radiance L: sky_h)
+        sky_d = {"type": "scene", "sky": _sky(lighting) if lighting.sky == "sunsky" else {
+            "type": "constant", "radiance": {"type": "rgb", "value": self.light.sky_h.tolist()}}}
+        sky_d.update({f"cam_{s}": self._sensor(1, i) for i, s in enumerate(sides)})
+        self.sky_scene = mi.load_dict(sky_d)
+        self.sky_params = mi.traverse(self.sky_scene)
+        self.sky_sensors = {s.id(): s for s in self.sky_scene.sensors()}
+        if cfg.integrator == "path":
+            self.integrator = mi.load_dict({"type": "path", "max_depth": int(cfg.max_depth)})
+        elif cfg.integrator == "direct":
+            self.integrator = mi.load_dict({"type": "aov", "aovs": "albedo:albedo,nn:sh_normal",
+                                            "img": {"type": "direct"}})
+        else:
+            # the scene has no emitters here: the inner integrator only supplies alpha
+            self.integrator = mi.load_dict({"type": "aov", "aovs": "albedo:albedo",
+                                            "img": {"type": "direct"}})
+        self._sky_integrator = mi.load_dict({"type": "direct"})
+        white = float((self.light.sun_h + self.light.sky_h) @ LUMA)
+        self.gain = TARGET_WHITE / max(white, 1e-12) * lighting.exposure
+
+    def _sun(self, sun_dir: np.ndarray) -> dict:
+        # directional emitter: irradiance on a plane facing it; a horizontal white plane then
+        # shows sun_h = E sin(elevation) / pi
+        e = np.pi * self.light.sun_h / max(float(sun_dir[2]), 1e-6)
+        return {"type": "directional", "direction": (-sun_dir).tolist(),
+                "irradiance": {"type": "rgb", "value": e.tolist()}}
+
+    def _sensor(self, spp: int, index: int = 0) -> dict:
+        ox, oy = self.cam.mitsuba_principal_offset()
+        return {"type": "perspective", "fov": self.cam.fov_x_deg, "fov_axis": "x",
+                "to_world": self.mi.ScalarTransform4f().translate([float(index), 0.0, 0.0]),
+                "principal_point_offset_x": ox, "principal_point_offset_y": oy,
+                "near_clip": 0.05, "far_clip": 1e5,
+                "film": {"type": "hdrfilm", "width": self.cam.width, "height": self.cam.height,
+                         "rfilter": {"type": "box"}, "pixel_format": "rgba"},
+                "sampler": {"type": "independent", "sample_count": spp}}
+
+    def _passes(self, spp: int) -> list[int]:
+        per = max(1, min(spp, MAX_LANES // (self.cam.width * self.cam.height)))
+        out = [per] * (spp // per)
+        if spp % per:
+            out.append(spp % per)
+        return out
+
+    def _set_pose(self, side: str, T_world_cam: np.ndarray) -> None:
+        M = self.mi.ScalarTransform4f((np.asarray(T_world_cam, float) @ CV_TO_MITSUBA).tolist())
+        self.params[f"cam_{side}.to_world"] = M
+        self.sky_params[f"cam_{side}.to_world"] = M
+
+    def render_linear(self, T_world_cam: np.ndarray, *, seed: int, right: bool = False,
+                      with_alpha: bool = False):
+        """Return the linear-RGB image ``(H, W, 3)`` float32 at camera pose ``T_world_cam``
+        (left camera; ``right=True`` renders the right camera of the rig at that left pose).
+
+        ``with_alpha`` also returns ``(H, W)`` the share of each pixel covered by the world
+        (0: sky only), from the same camera rays (``path`` integrator: all ones).
+        """
+        side = "right" if right else "left"
+        T = right_of(T_world_cam, self.cfg.stereo_baseline_m) if right else T_world_cam
+        self._set_pose(side, T)
+        self.params.update()
+        self.sky_params.update()
+        sensor = self.sensors[f"cam_{side}"]
+        acc = None
+        for p, n in enumerate(self.passes):
+            img = np.array(self.mi.render(self.scene, sensor=sensor, integrator=self.integrator,
+                                          spp=n, seed=int(seed) * 4096 + p), np.float32)
+            acc = img * n if acc is None else acc + img * n
+        out = acc / sum(self.passes)
+        alpha = out[..., 3:4]
+        if self.cfg.integrator == "direct":
+            # sun (shadow rays, noise-free) + unoccluded sky fill: albedo x sky_h x (1 + n_z)/2
+            # the normal's z, turned towards the camera (meshes may face either way)
+            albedo, n = out[..., 4:7], out[..., 7:10]
+            facing = np.sign(np.einsum("hwk,hwk->hw", n, self._ray_dirs(T))[..., None])
+            nz = -facing * n[..., 2:3]
+            rgb = out[..., :3] + albedo * self.light.sky_h[None, None, :] * (0.5 + 0.5 * nz)
+        elif self.cfg.integrator == "albedo":
+            # unlit: every surface as if it faced the whole sun and sky
+            rgb = out[..., 4:7] * (self.light.sun_h + self.light.sky_h)[None, None, :]
+        else:
+            rgb = out[..., :3]
+        if self.cfg.integrator == "path":
+            rgb = rgb.astype(np.float32)  # the path tracer sees the sky itself
+        else:
+            sky = np.array(self.mi.render(self.sky_scene,
+                                          sensor=self.sky_sensors[f"cam_{side}"],
+                                          integrator=self._sky_integrator, spp=1,
+                                          seed=int(seed)), np.float32)[..., :3]
+            rgb = (rgb + (1.0 - alpha) * sky).astype(np.float32)
+        return (rgb, alpha[..., 0].astype(np.float32)) if with_alpha else rgb
+
+    def render_rgb8(self, T_world_cam: np.ndarray, *, seed: int, right: bool = False
+                    ) -> np.ndarray:
+        """Return the tone-mapped sRGB image ``(H, W, 3)`` uint8 at ``T_world_cam``."""
+        return to_srgb8(self.render_linear(T_world_cam, seed=seed, right=right) * self.gain)
+
+    def _ray_dirs(self, T_world_cam: np.ndarray) -> np.ndarray:
+        """Return ``(H, W, 3)`` world directions of the rays through the pixel centres."""
+        R = np.asarray(T_world_cam, float)[:3, :3]
+        return self._cam_dirs @ R.T
+
+    @property
+    def _cam_dirs(self) -> np.ndarray:
+        if not hasattr(self, "_cam_dirs_cache"):
+            cam = self.cam
+            jj, ii = np.mgrid[0:cam.height, 0:cam.width]
+            d = np.stack([(ii - cam.cx) / cam.fx, (jj - cam.cy) / cam.fx,
+                          np.ones_like(ii, float)], -1)
+            self._cam_dirs_cache = (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(
+                np.float32)
+        return self._cam_dirs_cache
+
+    def depth(self, T_world_cam: np.ndarray) -> np.ndarray:
+        """Return the z-depth ``(H, W)`` [m] along the optical axis at every pixel centre
+        (exact ray casts through ``(u, v) = (i, j)``); NaN where the ray hits nothing."""
+        mi = self.mi
+        cam = self.cam
+        jj, ii = np.mgrid[0:cam.height, 0:cam.width]
+        d_cam = np.stack([(ii - cam.cx) / cam.fx, (jj - cam.cy) / cam.fx,
+                          np.ones_like(ii, float)], -1).reshape(-1, 3)
+        norm = np.linalg.norm(d_cam, axis=1)
+        T = np.asarray(T_world_cam, float)
+        d_w = (d_cam / norm[:, None]) @ T[:3, :3].T
+        o = np.broadcast_to(T[:3, 3], d_w.shape)
+        ray = mi.Ray3f(mi.Point3f(*(o[:, k].astype(np.float32) for k in range(3))),
+                       mi.Vector3f(*(d_w[:, k].astype(np.float32) for k in range(3))))
+        si = self.scene.ray_intersect_preliminary(ray)
+        t = np.where(si.is_valid().numpy(), si.t.numpy(), np.nan)
+        return (t / norm).reshape(cam.height, cam.width).astype(np.float32)
+
+
+def to_srgb8(linear: np.ndarray) -> np.ndarray:
+    """Return ``linear`` RGB (any shape, float) clipped to [0, 1], sRGB-encoded, as uint8."""
+    x = np.clip(linear, 0.0, 1.0)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(s * 255.0).astype(np.uint8)
+
+
+# ----------------------------------------------------------------------------- sequences
+@dataclass(frozen=True, eq=False)
+class FrameSequence:
+    """Rendered frames in a KITTI odometry folder.
+
+    ``folder`` holds ``image_2/NNNNNN.png`` (left, RGB), ``image_3/`` (right, when stereo),
+    ``depth_2/`` (when depth: uint16 PNG, z [m] x 256, 0 = nothing hit), ``calib.txt``,
+    ``times.txt``, ``poses.txt`` and ``sequence.json``. ``t_s (N,)`` [s] and
+    ``T_world_cam (N, 4, 4)`` (left camera, OpenCV frame) are the frames' times and poses;
+    ``T_body_cam (4, 4)`` the mount.
+    """
+
+    folder: Path
+    t_s: np.ndarray
+    T_world_cam: np.ndarray
+    camera: PinholeCamera
+    T_body_cam: np.ndarray
+    stereo: bool
+    has_depth: bool
+    key: str
+    cache_hit: bool = False
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def image_path(self, k: int, *, right: bool = False) -> Path:
+        return self.folder / ("image_3" if right else "image_2") / f"{k:06d}.png"
+
+    def image(self, k: int, *, right: bool = False) -> np.ndarray:
+        """Return frame ``k`` as an RGB uint8 array ``(H, W, 3)``."""
+        import cv2  # noqa: PLC0415
+
+        img = cv2.imread(str(self.image_path(k, right=right)), cv2.IMREAD_COLOR)
+        return img[..., ::-1].copy()
+
+    def depth(self, k: int) -> np.ndarray:
+        """Return frame ``k``'s z-depth ``(H, W)`` [m], NaN where nothing was hit."""
+        import cv2  # noqa: PLC0415
+
+        d = cv2.imread(str(self.folder / "depth_2" / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED)
+        return np.where(d > 0, d / 256.0, np.nan).astype(np.float32)
+
+    @property
+    def T_world_body(self) -> np.ndarray:
+        """Poses ``(N, 4, 4)`` of the body at the frames."""
+        return self.T_world_cam @ np.linalg.inv(self.T_body_cam)
+
+
+def camera_trajectory(gt: Trajectory, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(t_s (N,), T_world_cam (N, 4, 4))``: ``gt`` resampled at ``cfg.rate_hz``
+    from its first time stamp, composed with the mount."""
+    cam_traj = gt.resample(cfg.rate_hz)
+    return cam_traj.t_s, cam_traj.T_world_body @ mount_transform(cfg.mount)
+
+
+def check_camera_positions(world, t_s: np.ndarray, T_world_cam: np.ndarray, cfg) -> None:
+    """Raise InputError when a camera (left or right) is inside a building at some epoch."""
+    pos = [("", T_world_cam[:, :3, 3])]
+    if cfg.stereo_baseline_m:
+        pos.append((" (right camera)", right_of(T_world_cam, cfg.stereo_baseline_m)[:, :3, 3]))
+    for what, p in pos:
+        names = world.building_names_at(p)
+        bad = [i for i, n in enumerate(names) if n is not None]
+        if bad:
+            i = bad[0]
+            x, y, z = p[i]
+            raise InputError("camera.mount.position_m", f"the camera{what} is inside building "
+                             f"{names[i]} at ({x:.1f}, {y:.1f}, {z:.1f}) m, t = {t_s[i]:.2f} s "
+                             f"({len(bad)} of {len(p)} frames)",
+                             "move the mount (or the trajectory) so the camera stays outside "
+                             "buildings")
+
+
+def _hash_array(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a, np.float64).tobytes()).hexdigest()
+
+
+def sequence_key(world, cfg, *, texture_seed: int, lighting: Lighting, t_s: np.ndarray,
+                 T_world_cam: np.ndarray, assignment_digest: str | None = None) -> str:
+    """Return the 16-hex frame-cache key: a hash of everything the render reads."""
+    from importlib.metadata import version  # noqa: PLC0415
+
+    from .textures import TEXTURE_VERSION  # noqa: PLC0415
+    from .visual import VISUAL_VERSION  # noqa: PLC0415
+
+    data = {"world": world.digest, "camera": cfg.model_dump(mode="json"),
+            "texture_seed": int(texture_seed), "lighting": lighting.as_dict(),
+            "t_s": _hash_array(t_s), "T_world_cam": _hash_array(T_world_cam),
+            "assignment": assignment_digest,
+            "versions": [RENDER_VERSION, TEXTURE_VERSION, VISUAL_VERSION, version("mitsuba")]}
+    data["camera"].pop("lighting")  # resolved above (variation draws)
+    blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def render_sequence(world, gt: Trajectory, cfg, *, cache_dir: str | os.PathLike,
+                    texture_seed: int, rng: np.random.Generator | None = None,
+                    frames: np.ndarray | None = None, progress: bool = True,
+                    log=None, only_cached: bool = False) -> FrameSequence | None:
+    """Return the rendered frames of ``world`` seen along ``gt`` (cached; rendered on a miss).
+
+    ``gt`` is the ground-truth body trajectory; the camera samples it at ``cfg.rate_hz``.
+    ``frames`` (indices into those camera epochs) renders only some of them (a preview).
+    ``rng`` draws the lighting when ``cfg.lighting.variation`` is set. The result lives in
+    ``cache_dir/frames/<key>/`` (a KITTI odometry folder); copy it with
+    :func:`isac_sim.camera.kitti.export_sequence`. With ``only_cached`` nothing is rendered:
+    None is returned on a cache miss.
+    Frame ``k``'s sampler seed is its camera-epoch index, so a frame renders the same alone
+    as in the whole sequence.
+    Raises InputError for a camera inside a building, a frame too large for memory or an
+    unknown texture.
+    """
+    from ..world.build import materialise  # noqa: PLC0415
+    from .kitti import read_sequence, write_sequence_files  # noqa: PLC0415
+    from .visual import assign  # noqa: PLC0415
+
+    t_s, T = camera_trajectory(gt, cfg)
+    epochs = np.arange(len(t_s)) if frames is None else np.asarray(frames, int)
+    t_s, T = t_s[epochs], T[epochs]
+    check_camera_positions(world, t_s, T, cfg)
+    cam = camera_from_config(cfg)
+    check_memory(cam, cfg.spp)
+    lighting = resolve_lighting(cfg.lighting, rng)
+    assignment = assign(world, cfg, seed=texture_seed)
+    key = sequence_key(world, cfg, texture_seed=texture_seed, lighting=lighting, t_s=t_s,
+                       T_world_cam=T, assignment_digest=assignment.digest())
+    folder = Path(cache_dir) / "frames" / key
+    hit = folder.is_dir()
+    if only_cached and not hit:
+        return None
+
+    def write(tmp: Path) -> None:
+        t0 = time.perf_counter()
+        r = FrameRenderer(world, cfg, texture_seed=texture_seed, lighting=lighting)
+        t_setup = time.perf_counter() - t0
+        frame_s = _render_into(tmp, r, T, epochs, progress=progress)
+        info = {"frame_s": [round(f, 4) for f in frame_s], "key": key,
+                "world": world.digest, "world_name": world.name,
+                "texture_seed": int(texture_seed), "lighting": lighting.as_dict(),
+                "camera": cfg.model_dump(mode="json"), "exposure_gain": r.gain,
+                "setup_s": t_setup, "render_s": time.perf_counter() - t0 - t_setup,
+                "num_frames": int(len(t_s)), "epochs": [int(e) for e in epochs]}
+        write_sequence_files(tmp, cam, t_s, T, mount_transform(cfg.mount), info=info)
+
+    if not hit and log is not None:
+        log(f"camera: rendering {len(t_s)} frames of {cam.width}x{cam.height} "
+            f"({cfg.integrator}, {cfg.spp} spp{', stereo' if cfg.stereo_baseline_m else ''})")
+    materialise(folder, write)
+    seq = read_sequence(folder)
+    return FrameSequence(folder=seq.folder, t_s=seq.t_s, T_world_cam=seq.T_world_cam,
+                         camera=seq.camera, T_body_cam=seq.T_body_cam, stereo=seq.stereo,
+                         has_depth=seq.has_depth, key=key, cache_hit=hit, info=seq.info)
+
+
+def _render_into(folder: Path, r: FrameRenderer, T: np.ndarray, epochs: np.ndarray, *,
+                 progress: bool) -> list[float]:
+    """Render every pose of ``T`` into ``folder``; return each frame's wall time [s] (the
+    first one includes Mitsuba's kernel compilation)."""
+    import cv2  # noqa: PLC0415
+    from tqdm import tqdm  # noqa: PLC0415
+
+    stereo = bool(r.cfg.stereo_baseline_m)
+    dirs = ["image_2"] + (["image_3"] if stereo else []) + (["depth_2"] if r.cfg.depth else [])
+    for d in dirs:
+        (folder / d).mkdir()
+    times = []
+    for k in tqdm(range(len(T)), desc="rendering", unit="frame", disable=not progress,
+                  leave=False):
+        t0 = time.perf_counter()
+        img = r.render_rgb8(T[k], seed=2 * int(epochs[k]))
+        cv2.imwrite(str(folder / "image_2" / f"{k:06d}.png"), img[..., ::-1])
+        if stereo:
+            img = r.render_rgb8(T[k], seed=2 * int(epochs[k]) + 1, right=True)
+            cv2.imwrite(str(folder / "image_3" / f"{k:06d}.png"), img[..., ::-1])
+        if r.cfg.depth:
+            z = r.depth(T[k])
+            d16 = np.where(np.isfinite(z), np.clip(np.round(z * 256.0), 1, 65535), 0)
+            cv2.imwrite(str(folder / "depth_2" / f"{k:06d}.png"), d16.astype(np.uint16))
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def scenario_texture_seed(scn) -> int:
+    """Return the texture seed of a scenario: ``camera.texture_seed``, else the world's seed."""
+    if scn.camera is not None and scn.camera.texture_seed is not None:
+        return int(scn.camera.texture_seed)
+    s = getattr(scn.scene, "seed", None)
+    return int(s if s is not None else scn.seed)
+
+
+def render_scenario(scn, *, cache_dir: str | os.PathLike | None = None,
+                    frames: np.ndarray | None = None, progress: bool = True,
+                    log=None, world=None, gt: Trajectory | None = None,
+                    only_cached: bool = False) -> FrameSequence | None:
+    """Return the frames of scenario ``scn`` (its world and ground-truth trajectory, built as
+    ``isac-sim run`` builds them; pass ``world``/``gt`` to reuse ones already made).
+
+    ``cache_dir`` defaults to the scenario's (``output.cache_dir`` or ``output.dir/.cache``).
+    Raises InputError when the scenario has no ``camera`` section.
+    """
+    from ..run import stage_rng  # noqa: PLC0415
+    from ..trajectory import make_trajectory  # noqa: PLC0415
+    from ..world import build_world  # noqa: PLC0415
+
+    if scn.camera is None:
+        raise InputError("camera", "the scenario has no camera section",
+                         "add `camera: {}` (defaults) or see docs/camera.md")
+    if cache_dir is None:
+        cache_dir = (Path(scn.output.cache_dir) if scn.output.cache_dir
+                     else Path(scn.output.dir) / ".cache")
+    if world is None:
+        seed = scn.scene.seed if getattr(scn.scene, "seed", None) is not None else scn.seed
+        world = build_world(scn.scene, seed=seed, cache_dir=Path(cache_dir))
+    if gt is None:
+        gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
+    return render_sequence(world, gt, scn.camera, cache_dir=cache_dir,
+                           texture_seed=scenario_texture_seed(scn),
+                           rng=stage_rng(scn.seed, "camera"), frames=frames,
+                           progress=progress, log=log, only_cached=only_cached)

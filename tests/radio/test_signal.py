@@ -1,0 +1,343 @@
+"""Signal-level model: estimators against the CRLB (Monte Carlo), resolution, the joint
+Fisher information against finite differences, determinism, and the end-to-end model on
+hand-built path tables (closed-form geometry, no ray tracer)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from isac_sim.errors import InputError
+from isac_sim.poses import rot_z
+from isac_sim.radio import crlb
+from isac_sim.radio.measurements import SPEED_OF_LIGHT as C
+from isac_sim.radio.signal import measure_signal
+from isac_sim.radio.signal.beams import angles_to_k, extract_angles
+from isac_sim.radio.signal.delay import cfar_threshold, extract_esprit, extract_ml
+from isac_sim.radio.signal.grid import PilotGrid
+from isac_sim.radio.signal.model import SignalModelWarning, estimate_links
+from isac_sim.radio.signal.synth import element_yz, synthesize
+from isac_sim.radio.trace import PathTable, bs_rotation
+from isac_sim.scenario import ArrayConfig, BaseStation, RadioConfig, SignalConfig, parse_scenario
+
+UE1 = ArrayConfig()
+
+
+def _links(L, grid, arr, snr_pilot_bf_db, tau_s, theta, phi, rng, ua=UE1):
+    """``L`` single-path links whose per-pilot SNR after beamforming both arrays is given."""
+    M, Mu = arr.num_elements, ua.num_elements
+    snr_sample = 10 ** (snr_pilot_bf_db / 10) / (M * Mu)
+    amp = np.full((L, 1), np.sqrt(snr_sample) * np.exp(1j * rng.uniform(-np.pi, np.pi)))
+    k = angles_to_k(np.full((L, 1), theta), np.full((L, 1), phi))
+    q = angles_to_k(np.full((L, 1), 1.4), np.full((L, 1), -0.3))
+    return synthesize(amp, np.full((L, 1), tau_s), k, q, grid,
+                      element_yz(arr.rows, arr.cols, arr.spacing_wavelengths),
+                      element_yz(ua.rows, ua.cols, ua.spacing_wavelengths), rng)
+
+
+@pytest.mark.parametrize("estimator, snr_db", [("ml", 10.0), ("ml", 20.0), ("esprit", 10.0)])
+def test_single_path_is_unbiased_and_efficient(estimator, snr_db):
+    # 4 x 4 BS, comb-2 grid of 64 pilots over 100 MHz; an angle between codebook beams
+    grid = PilotGrid(128, 100e6, 2)
+    arr = ArrayConfig(rows=4, cols=4)
+    # P_fa 1e-6 per beam: a false alarm would be an outlier far outside any CRLB
+    sig = SignalConfig(estimator=estimator, false_alarm_prob=1e-6)
+    rng = np.random.default_rng(11)
+    L, tau, th, ph = (400 if estimator == "ml" else 250), 311.7e-9, 1.37, 0.23
+    Y = _links(L, grid, arr, snr_db, tau, th, ph, rng)
+    gamma = cfar_threshold(grid.num_pilots * sig.delay_beams, sig.false_alarm_prob)
+    r = estimate_links(Y, grid, arr, UE1, sig, gamma, -10e-9)
+    assert r["valid"].all()
+    K, M = grid.num_pilots, arr.num_elements
+    snr_post = K * 10 ** (snr_db / 10)
+    s_tau = crlb.pilot_delay_std_s(10 ** (snr_db / 10), grid.freqs_hz)
+    cov = crlb.upa_angle_cov(th, ph, 4, 4, 0.5, snr_post / M)
+    for est, truth, s in ((r["tau"], tau, s_tau), (r["theta_bs"], th, np.sqrt(cov[0, 0])),
+                          (r["phi_bs"], ph, np.sqrt(cov[1, 1]))):
+        err = est - truth
+        rmse = np.sqrt(np.mean(err ** 2))
+        assert abs(err.mean()) < 4 * rmse / np.sqrt(L)          # unbiased
+        assert rmse < 1.5 * s                                   # efficient
+        assert rmse > 0.7 * s                                   # ... and not impossibly good
+    # the estimated post-processing SNR is that of the link
+    assert 10 * np.log10(np.median(r["snr_post"])) == pytest.approx(10 * np.log10(snr_post),
+                                                                    abs=0.5)
+
+
+def test_ue_array_angles_and_full_gain():
+    grid = PilotGrid(64, 100e6, 1)
+    arr, ua = ArrayConfig(rows=4, cols=4), ArrayConfig(rows=2, cols=2)
+    rng = np.random.default_rng(5)
+    Y = _links(200, grid, arr, 15.0, 100e-9, 1.3, 0.4, rng, ua=ua)
+    r = estimate_links(Y, grid, arr, ua, SignalConfig(), 20.0, -10e-9)
+    assert r["valid"].all()
+    assert np.median(np.abs(r["theta_ue"] - 1.4)) < 0.05
+    assert np.median(np.abs(r["phi_ue"] + 0.3)) < 0.05
+    assert 10 * np.log10(np.median(r["snr_post"])) == pytest.approx(15 + 10 * np.log10(64),
+                                                                    abs=0.5)
+
+
+@pytest.mark.parametrize("extract", [extract_ml, extract_esprit])
+def test_two_paths_beyond_the_delay_resolution_are_resolved(extract):
+    B, K = 200e6, 128
+    grid = PilotGrid(K, B, 1)
+    rng = np.random.default_rng(3)
+    L = 50
+    f = (np.arange(K) - (K - 1) / 2) * grid.pilot_spacing_hz
+    t1, t2 = 200e-9, 200e-9 + 1.3 / B                  # 1.3 resolution cells apart
+    a1, a2 = 10 ** (25 / 20) / np.sqrt(K), 10 ** (22 / 20) / np.sqrt(K)  # 25 / 22 dB SNR_post
+    z = (a1 * np.exp(-2j * np.pi * f * t1) + a2 * np.exp(1j - 2j * np.pi * f * t2)
+         + (rng.standard_normal((L, K)) + 1j * rng.standard_normal((L, K))) / np.sqrt(2))
+    tau, amp = extract(z, grid.pilot_spacing_hz, threshold=np.log(K / 1e-6), max_paths=4,
+                       tau_start_s=0.0)
+    for l in range(L):
+        t = np.sort(tau[l][np.isfinite(tau[l])])
+        assert len(t) == 2
+        assert abs(t[0] - t1) < 0.15 / B and abs(t[1] - t2) < 0.15 / B
+
+
+def test_two_sources_a_beamwidth_apart_are_resolved():
+    rows = cols = 8
+    yz = element_yz(rows, cols, 0.5)
+    rng = np.random.default_rng(8)
+    L = 50
+    # one beamwidth in u for 8 elements at half a wavelength: 2 / (8 * 0.5 * 2) = 0.25
+    u = np.array([0.10, 0.10 + 0.25])
+    v = np.array([0.05, -0.02])
+    g = np.array([1.0, 0.7 * np.exp(2j)])
+    A = np.exp(2j * np.pi * (u[:, None] * yz[:, 0] + v[:, None] * yz[:, 1]))
+    noise_var = 0.01
+    s = (g @ A)[None] + np.sqrt(noise_var / 2) * (rng.standard_normal((L, 64))
+                                                  + 1j * rng.standard_normal((L, 64)))
+    U, V, G = extract_angles(s, yz, rows, cols, 0.5, noise_var=np.full(L, noise_var),
+                             threshold=np.log(1024 / 1e-3), max_sources=3)
+    for l in range(L):
+        k = np.isfinite(U[l])
+        assert k.sum() == 2
+        order = np.argsort(U[l][k])
+        assert np.allclose(U[l][k][order], u, atol=0.01)
+        assert np.allclose(V[l][k][order], v, atol=0.01)
+
+
+# --------------------------------------------------------------------------- joint CRLB
+def _fd_fim(mu, xi, steps):
+    D = []
+    for i, h in enumerate(steps):
+        e = np.zeros(len(xi))
+        e[i] = h
+        D.append(((mu(xi + e) - mu(xi - e)) / (2 * h)).ravel())
+    D = np.stack(D, -1)
+    return 2.0 * np.real(D.conj().T @ D)
+
+
+@pytest.mark.parametrize("comb, rows, cols, urows, ucols", [(1, 3, 4, 1, 1), (4, 4, 2, 2, 2),
+                                                             (3, 1, 5, 1, 2)])
+def test_signal_fim_equals_finite_difference_fisher(comb, rows, cols, urows, ucols):
+    grid = PilotGrid(48, 200e6, comb)
+    f = grid.freqs_hz + 3e9                         # an offset carrier must not matter
+    byz, uyz = element_yz(rows, cols, 0.5), element_yz(urows, ucols, 0.6)
+    th, ph, thu, phu, tau = 1.2, 0.35, 1.7, -0.5, 87e-9
+    alpha = 0.8 * np.exp(0.4j)
+    with_ue = urows * ucols > 1
+
+    def mu(x):
+        a = x[-2] + 1j * x[-1]
+        kb = angles_to_k(np.array(x[1]), np.array(x[2]))
+        ku = angles_to_k(np.array(x[3]), np.array(x[4])) if with_ue else np.array([1., 0, 0])
+        sb = np.exp(2j * np.pi * (byz @ kb[1:]))
+        su = np.exp(2j * np.pi * (uyz @ ku[1:]))
+        d = np.exp(-2j * np.pi * f * x[0])
+        return a * d[:, None, None] * sb[None, :, None] * su[None, None, :]
+
+    xi = np.array([tau, th, ph, thu, phu, alpha.real, alpha.imag]) if with_ue else \
+        np.array([tau, th, ph, alpha.real, alpha.imag])
+    steps = [1e-13, 1e-6, 1e-6] + ([1e-6, 1e-6] if with_ue else []) + [1e-7, 1e-7]
+    F = _fd_fim(mu, xi, steps)
+    q = len(xi) - 2
+    Jfd = F[:q, :q] - F[:q, q:] @ np.linalg.solve(F[q:, q:], F[q:, :q])
+    J = crlb.signal_fim(abs(alpha) ** 2, f, byz, th, ph, uyz if with_ue else None, thu, phu)
+    scale = np.sqrt(np.outer(np.diag(Jfd), np.diag(Jfd)))
+    assert np.allclose(J / scale, Jfd / scale, atol=2e-5)
+    # the model's std formulas are this FIM's inverse
+    snr_pilot = abs(alpha) ** 2 * rows * cols * urows * ucols
+    assert crlb.pilot_delay_std_s(snr_pilot, f) == pytest.approx(1 / np.sqrt(J[0, 0]),
+                                                                 rel=1e-9)
+    if rows > 1 and cols > 1:
+        cov = crlb.upa_angle_cov(th, ph, rows, cols, 0.5,
+                                 abs(alpha) ** 2 * grid.num_pilots * urows * ucols)
+        assert np.allclose(cov, np.linalg.inv(J[1:3, 1:3]), rtol=1e-9)
+
+
+# --------------------------------------------------------------------------- the whole model
+BS = [BaseStation(name="a", position=(0.0, 0.0, 20.0), yaw_deg=30.0, tilt_deg=10.0,
+                  array=ArrayConfig(rows=4, cols=4)),
+      BaseStation(name="b", position=(100.0, 50.0, 15.0), yaw_deg=200.0,
+                  array=ArrayConfig(rows=4, cols=4))]
+
+
+def _angles(v):
+    return np.arctan2(np.hypot(v[..., 0], v[..., 1]), v[..., 2]), np.arctan2(v[..., 1], v[..., 0])
+
+
+def _table(ue_pos, *, los_db=-100.0, refl_db=None, refl_extra_m=6.0, refl_dphi=0.5):
+    rows = []
+    for e in range(len(ue_pos)):
+        for b, bs in enumerate(BS):
+            s = np.array(bs.position)
+            d = ue_pos[e] - s
+            dist = np.linalg.norm(d)
+            th_t, ph_t = _angles(d / dist)
+            th_r, ph_r = _angles(-d / dist)
+            if los_db is not None:
+                rows.append(dict(epoch=e, bs=b, tau_s=dist / C, theta_t=th_t, phi_t=ph_t,
+                                 theta_r=th_r, phi_r=ph_r, gain_re=10 ** (los_db / 20),
+                                 gain_im=0.0, power_db=los_db, depth=0, los=True, kinds=""))
+            if refl_db is not None:
+                rows.append(dict(epoch=e, bs=b, tau_s=(dist + refl_extra_m) / C, theta_t=th_t,
+                                 phi_t=ph_t + refl_dphi, theta_r=th_r, phi_r=ph_r,
+                                 gain_re=0.0, gain_im=10 ** (refl_db / 20), power_db=refl_db,
+                                 depth=1, los=False, kinds="1"))
+    df = pd.DataFrame(rows).sort_values(["epoch", "bs", "tau_s"]).reset_index(drop=True)
+    E = len(ue_pos)
+    return PathTable(paths=df, t_s=np.arange(E) * 0.1, ue_pos_m=ue_pos,
+                     ue_rot=rot_z(np.zeros(E)), bs_names=("a", "b"),
+                     bs_pos_m=np.array([b.position for b in BS]),
+                     bs_rot=np.stack([bs_rotation(b) for b in BS]), frequency_hz=28e9,
+                     materials={})
+
+
+def _radio(**sig):
+    return RadioConfig(base_stations=BS, bandwidth_hz=100e6, num_subcarriers=128,
+                       measurement=dict(model="signal", signal=sig))
+
+
+def _ue(n, seed=1):
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(20, 80, n), rng.uniform(-30, 30, n), np.full(n, 1.5)])
+
+
+def test_model_measures_geometry_in_the_array_frames():
+    ue = _ue(60)
+    tab = _table(ue, los_db=-105.0)
+    m = measure_signal(tab, _radio(), np.random.default_rng(2))
+    assert m.valid.all() and m.los.all() and m.los_hint.all()
+    true_tau = np.linalg.norm(ue[:, None] - tab.bs_pos_m[None], axis=-1) / C
+    z = (m.toa_s - true_tau) / m.std_toa_s
+    assert abs(z.mean()) < 0.4 and 0.6 < z.std() < 1.5
+    for b in range(2):
+        d_loc = (ue - tab.bs_pos_m[b]) @ tab.bs_rot[b]
+        th, ph = _angles(d_loc)
+        zt = (m.aoa_theta_rad[:, b] - th) / m.std_aoa_theta_rad[:, b]
+        zp = (m.aoa_phi_rad[:, b] - ph) / m.std_aoa_phi_rad[:, b]
+        assert np.sqrt(np.mean(zt ** 2)) < 1.5 and np.sqrt(np.mean(zp ** 2)) < 1.5
+    # single-antenna UE: no AoD; the CRLB fields equal the bound at the true SNR
+    assert np.isnan(m.aod_theta_rad).all()
+    snr_true = np.median(m.snr_db)
+    assert np.median(10 * np.log10(1 / (8 * np.pi ** 2 * m.crlb_std_toa_s ** 2 * np.sum(
+        (np.arange(128) - 63.5) ** 2 * (100e6 / 128) ** 2) / 128))) == pytest.approx(
+        snr_true, abs=0.5)
+
+
+def test_weak_los_behind_a_strong_reflection_is_found_or_missed():
+    ue = _ue(30)
+    # LOS 15 dB below a reflection 6 m later: found while its own SNR clears the threshold
+    found = measure_signal(_table(ue, los_db=-118.0, refl_db=-103.0), _radio(),
+                           np.random.default_rng(4))
+    assert found.los.mean() > 0.95
+    assert np.all(np.abs(found.bias_m[found.valid]) < 0.1)
+    assert np.all(found.k_factor_db[found.valid] < -10)
+    assert not found.los_hint.any()
+    # 45 dB below, under the receiver's dynamic range: the reflection is taken as first path
+    missed = measure_signal(_table(ue, los_db=-148.0, refl_db=-103.0), _radio(),
+                            np.random.default_rng(4))
+    assert missed.valid.all() and not missed.los.any()
+    assert np.allclose(missed.bias_m, 6.0, atol=0.1)
+
+
+def test_deterministic_for_a_seed():
+    tab = _table(_ue(8), los_db=-110.0, refl_db=-112.0)
+    radio = _radio(bs_sync_error_std_s=1e-9, element_phase_error_std_rad=0.1,
+                   phase_noise_linewidth_hz=1e4)
+    a = measure_signal(tab, radio, np.random.default_rng(9))
+    b = measure_signal(tab, radio, np.random.default_rng(9))
+    c = measure_signal(tab, radio, np.random.default_rng(10))
+    for f in ("toa_s", "aoa_theta_rad", "aoa_phi_rad", "snr_db", "std_toa_s"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
+    assert not np.array_equal(a.toa_s, c.toa_s)
+
+
+def test_sync_error_biases_each_base_station_and_enters_the_std():
+    ue = _ue(40)
+    tab = _table(ue, los_db=-100.0)
+    m = measure_signal(tab, _radio(bs_sync_error_std_s=2e-9), np.random.default_rng(1))
+    true_tau = np.linalg.norm(ue[:, None] - tab.bs_pos_m[None], axis=-1) / C
+    off = np.median(m.toa_s - true_tau, axis=0)        # one offset per BS, constant in time
+    assert np.all(np.abs(off) > 1e-11)
+    assert np.allclose(m.toa_s - true_tau, off, atol=1e-10)
+    assert np.all(m.std_toa_s >= 2e-9)
+
+
+def test_phase_noise_costs_snr_but_keeps_the_estimate():
+    ue = _ue(20)
+    tab = _table(ue, los_db=-95.0)
+    clean = measure_signal(tab, _radio(), np.random.default_rng(1))
+    noisy = measure_signal(tab, _radio(phase_noise_linewidth_hz=2e3), np.random.default_rng(1))
+    assert noisy.valid.all()
+    # ICI (about -18 dB at 2 kHz over 781 kHz subcarriers) raises the disturbance floor
+    assert np.median(noisy.snr_db) < np.median(clean.snr_db) - 6
+    assert np.all(noisy.std_toa_s > clean.std_toa_s)
+    true_tau = np.linalg.norm(ue[:, None] - tab.bs_pos_m[None], axis=-1) / C
+    e_clean, e_noisy = clean.toa_s - true_tau, noisy.toa_s - true_tau
+    assert np.sqrt(np.mean(e_noisy ** 2)) > 2 * np.sqrt(np.mean(e_clean ** 2))
+    assert np.max(np.abs(e_noisy)) < 0.05 / 100e6
+    # the larger reported std still covers the error
+    assert np.sqrt(np.mean((e_noisy / noisy.std_toa_s) ** 2)) < 2.0
+
+
+# --------------------------------------------------------------------------- bad input
+def _scn(**sig):
+    return dict(name="t", radio=dict(bandwidth_hz=400e6, num_subcarriers=1024,
+                                     base_stations=[dict(name="a", position=[0, 0, 10])],
+                                     measurement=dict(model="signal", signal=sig)))
+
+
+def test_pilot_grid_that_cannot_resolve_the_max_delay_is_an_error():
+    parse_scenario(_scn(pilot_comb=2, max_delay_s=1e-6))
+    with pytest.raises(InputError, match="pilot_comb"):
+        parse_scenario(_scn(pilot_comb=4, max_delay_s=1e-6))   # window 640 ns
+    with pytest.raises(InputError, match="too few"):
+        parse_scenario(_scn(pilot_comb=48) | {"radio": dict(
+            num_subcarriers=128, base_stations=[dict(name="a", position=[0, 0, 10])],
+            measurement=dict(model="signal", signal=dict(pilot_comb=48)))})
+    # traced paths beyond the window are caught at measurement time
+    tab = _table(_ue(3) * [40, 1, 1], los_db=-100.0)           # 800 m .. 3.2 km away
+    with pytest.raises(InputError, match="unambiguous"):
+        measure_signal(tab, _radio(pilot_comb=4), np.random.default_rng(0))
+
+
+def test_array_too_large_for_memory_is_an_error():
+    big = _scn(max_memory_mb=8)
+    big["radio"]["base_stations"][0]["array"] = dict(rows=32, cols=32)
+    with pytest.raises(InputError, match="MiB"):
+        parse_scenario(big)
+    big["radio"]["measurement"]["signal"]["max_memory_mb"] = 1024
+    parse_scenario(big)
+
+
+def test_undetectable_everywhere_warns_and_says_so():
+    tab = _table(_ue(5), los_db=-200.0)
+    with pytest.warns(SignalModelWarning, match="no link"):
+        m = measure_signal(tab, _radio(), np.random.default_rng(0))
+    assert not m.valid.any() and np.isnan(m.toa_s).all()
+    assert m.notes and "no link" in m.notes[0]
+
+
+def test_cfar_threshold_gives_the_false_alarm_rate_on_noise():
+    # the ML search maximises over continuous delay: the threshold accounts for it
+    K, L = 128, 3000
+    rng = np.random.default_rng(0)
+    z = (rng.standard_normal((L, K)) + 1j * rng.standard_normal((L, K))) / np.sqrt(2)
+    tau, _ = extract_ml(z, 1e6, threshold=cfar_threshold(K, 1e-2), max_paths=2,
+                        tau_start_s=0.0)
+    assert 0.005 < np.isfinite(tau[:, 0]).mean() < 0.017     # 1e-2 within ~2 sigma
