@@ -31,9 +31,14 @@ test: setup
 test-all: setup
 	$(PY) -m pytest -q -m "slow or not slow"
 
+# every benchmark (tens of minutes on 2 cores); each prints its figures and writes benchmarks/results/*.json
 bench: setup
 	$(PY) benchmarks/radio_trace.py
+	$(PY) benchmarks/estimator_vs_crlb.py
+	$(PY) benchmarks/render.py
+	$(PY) benchmarks/vo.py
 	$(PY) benchmarks/fusion.py
+	$(PY) benchmarks/sweep.py
 
 clean:
 	rm -rf runs .cache

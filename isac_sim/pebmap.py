@@ -169,18 +169,10 @@ def plot_peb_map(path: Path, world, pts, peb, table, spacing_m: float, title: st
                        interpolation="nearest",
                        norm=LogNorm(vmin=max(peb[fin].min(), 1e-4), vmax=peb[fin].max()))
         fig.colorbar(im, ax=ax, label="PEB [m]")
-    ax.plot(table.bs_pos_m[:, 0], table.bs_pos_m[:, 1], "^", color="tab:red", ms=10,
-            zorder=3, label="base stations")
-    for n, p, R in zip(table.bs_names, table.bs_pos_m, table.bs_rot):
-        ax.annotate(n, p[:2], textcoords="offset points", xytext=(6, 6), fontsize=8)
-        ax.arrow(p[0], p[1], 12 * R[0, 0], 12 * R[1, 0], color="tab:red", width=0.6, zorder=3)
-    b = world.bounds_xy
-    ax.set_xlim(b[0, 0], b[1, 0])
-    ax.set_ylim(b[0, 1], b[1, 1])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east [m]")
-    ax.set_ylabel("y north [m]")
-    ax.legend(loc="upper right", fontsize=8)
+    from .report import draw_base_stations, set_plan_axes  # noqa: PLC0415
+
+    draw_base_stations(ax, table.bs_names, table.bs_pos_m, table.bs_rot, color="tab:red")
+    set_plan_axes(ax, world)
     ax.set_title(f"Position error bound (signal-model CRLB): {title}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -20,6 +20,26 @@ def _plt():
     return plt
 
 
+def draw_base_stations(ax, names, pos_m, rot, *, color: str, zorder: int = 3) -> None:
+    """Mark base stations ``pos_m (B, 3)`` with their names and boresight arrows (``rot (B, 3, 3)``)."""
+    ax.plot(pos_m[:, 0], pos_m[:, 1], "^", color=color, ms=10, zorder=zorder,
+            label="base stations")
+    for n, p, R in zip(names, pos_m, rot):
+        ax.annotate(n, p[:2], textcoords="offset points", xytext=(6, 6), fontsize=8)
+        ax.arrow(p[0], p[1], 12 * R[0, 0], 12 * R[1, 0], color=color, width=0.6, zorder=zorder)
+
+
+def set_plan_axes(ax, world) -> None:
+    """Limit ``ax`` to the world's plan, equal aspect, ENU axis labels and a legend."""
+    b = world.bounds_xy
+    ax.set_xlim(b[0, 0], b[1, 0])
+    ax.set_ylim(b[0, 1], b[1, 1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.legend(loc="upper right", fontsize=8)
+
+
 def plot_map(path: Path, *, world, gt, estimates: dict, meas=None) -> None:
     """City plan with buildings, base stations, ground truth and estimates."""
     plt = _plt()
@@ -35,18 +55,8 @@ def plot_map(path: Path, *, world, gt, estimates: dict, meas=None) -> None:
         ax.plot(est.pos_m[v, 0], est.pos_m[v, 1], ".", ms=3, color=COLORS.get(name),
                 label=f"{name} estimate")
     if meas is not None:
-        ax.plot(meas.bs_pos_m[:, 0], meas.bs_pos_m[:, 1], "^", color="tab:purple", ms=10,
-                label="base stations")
-        for n, p, R in zip(meas.bs_names, meas.bs_pos_m, meas.bs_rot):
-            ax.annotate(n, p[:2], textcoords="offset points", xytext=(6, 6), fontsize=8)
-            ax.arrow(p[0], p[1], 12 * R[0, 0], 12 * R[1, 0], color="tab:purple", width=0.6)
-    b = world.bounds_xy
-    ax.set_xlim(b[0, 0], b[1, 0])
-    ax.set_ylim(b[0, 1], b[1, 1])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east [m]")
-    ax.set_ylabel("y north [m]")
-    ax.legend(loc="upper right", fontsize=8)
+        draw_base_stations(ax, meas.bs_names, meas.bs_pos_m, meas.bs_rot, color="tab:purple")
+    set_plan_axes(ax, world)
     ax.set_title("Trajectories over the city plan")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
