@@ -97,6 +97,10 @@ def scale_covariance(inc, factor: float):
 # radio inputs
 
 
+MAX_ANGLE_STD_RAD = 0.5
+"""Angle measurements with a larger std (about 29 deg) are not fused: they carry no information."""
+
+
 def _angle_cov(s_t, s_p, corr):
     c = corr * s_t * s_p
     return np.array([[s_t * s_t, c], [c, s_p * s_p]])
@@ -134,8 +138,12 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
                     C = _angle_cov(getattr(meas, f"std_{pre}_theta_rad")[e, b],
                                    getattr(meas, f"std_{pre}_phi_rad")[e, b],
                                    getattr(meas, f"corr_{pre}")[e, b])
+                    # An estimate at the array's end-fire edge (e.g. a path from behind the
+                    # panel, mirrored by the planar array) has an unobservable azimuth: its
+                    # std runs to 1e13 rad, which carries no information and makes S singular.
                     if not (np.isfinite(zz).all() and np.isfinite(C).all()) or \
-                            np.linalg.eigvalsh(C).min() <= 0:
+                            np.linalg.eigvalsh(C).min() <= 0 or \
+                            np.sqrt(np.diag(C)).max() > MAX_ANGLE_STD_RAD:
                         continue
                     m = AoA(s, meas.bs_rot[b], C, source=src) if u == "aoa" else \
                         AoD(s, C, source=src)

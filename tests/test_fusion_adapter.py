@@ -91,6 +91,24 @@ def test_tight_measurements_match_the_radio_geometry():
         F.tight_measurements(meas, ("rssi",))
 
 
+def test_angle_without_information_is_not_fused_but_its_range_is():
+    # the signal model reports an unobservable azimuth (std ~1e13 rad) for estimates at the
+    # array's end-fire edge; fusing it made the innovation covariance singular (rcond 1e-32)
+    rng = np.random.default_rng(1)
+    _, gt = drive()
+    meas = synthetic_radio(rng, gt, gt.t_s[:3], nlos_p=0.0)
+    meas.std_aoa_phi_rad[1, 0] = 3.3e13
+    meas.std_aoa_theta_rad[2, 1] = F.MAX_ANGLE_STD_RAD * 1.01
+    ms, ids = F.tight_measurements(meas, ("toa", "aoa"))
+    kinds = {(int(e), int(b), m.model.kind) for m, (e, b) in zip(ms, ids)}
+    assert (1, 0, "aoa") not in kinds and (2, 1, "aoa") not in kinds
+    assert (1, 0, "toa") in kinds and (2, 1, "toa") in kinds
+    assert len(ms) == 3 * 3 * 2 - 2
+    for m in ms:
+        if m.model.kind == "aoa":
+            assert np.linalg.cond(m.model.R) < 1e6
+
+
 def test_fuse_gates_nlos_links_scored_against_labels():
     rng = np.random.default_rng(1)
     truth, gt = drive()
