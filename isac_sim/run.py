@@ -89,12 +89,12 @@ def radio_trajectory(t_s: np.ndarray, pos_m: np.ndarray, valid: np.ndarray) -> T
     return Trajectory(t_s, T)
 
 
-def _write_atomic_dir(tmp: Path, final: Path) -> None:
-    """Move a finished run folder into place, replacing an older one only once complete."""
+def replace_dir(tmp: Path, final: Path) -> None:
+    """Move the finished folder ``tmp`` to ``final``, replacing an older one only once complete."""
     final.parent.mkdir(parents=True, exist_ok=True)
     old = None
     if final.exists():
-        old = final.with_name(f".{final.name}.old-{os.getpid()}")
+        old = final.with_name(f".{final.name}.old-{os.getpid()}-{time.time_ns()}")
         final.rename(old)
     tmp.rename(final)
     if old is not None:
@@ -195,7 +195,7 @@ def run_scenario(scn: Scenario, *, out: str | Path | None = None, progress: bool
         (tmp / "timings.json").write_text(json.dumps(
             dict(timings, trace_cache_hit=tstats["cache_hit"],
                  solver_calls=tstats["solver_calls"]), indent=2) + "\n")
-        _write_atomic_dir(tmp, run_dir.resolve())
+        replace_dir(tmp, run_dir.resolve())
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
