@@ -276,15 +276,8 @@ def fuse(meas: RadioMeasurements, fixes: PositionFixes, vo_inc, gt: Trajectory, 
     else:
         ms, ids = loose_measurements(fixes, known_z=known_z, height_std_m=cfg.height_aiding_std_m)
     t0, x0, P0 = _initial_state(cfg, gt, fixes, known_z, layout, rng)
-    pn = cfg.process_noise
-    noise = ProcessNoise(accel_std_mps2=pn.accel_std_mps2,
-                         vertical_accel_std_mps2=pn.vertical_accel_std_mps2,
-                         yaw_accel_std_radps2=pn.yaw_accel_std_radps2,
-                         pos_std_m_per_sqrt_s=pn.pos_std_m_per_sqrt_s,
-                         yaw_std_rad_per_sqrt_s=pn.yaw_std_rad_per_sqrt_s,
-                         scale_std_per_sqrt_s=pn.scale_std_per_sqrt_s,
-                         clock_std_m_per_sqrt_s=pn.clock_std_m_per_sqrt_s,
-                         decouple_vertical=pn.decouple_vertical)
+    # the schema mirrors fusion.ProcessNoise field by field (fusion may not import the schema)
+    noise = ProcessNoise(**cfg.process_noise.model_dump())
     gate = GateConfig(probability=cfg.gate_probability, huber=cfg.huber, huber_k=cfg.huber_k,
                       recover_after_s=cfg.recover_after_s)
     t_out = meas.t_s[meas.t_s >= t0 - 1e-9]

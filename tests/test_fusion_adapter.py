@@ -215,3 +215,13 @@ def test_vo_step_nees_is_six_for_a_calibrated_vo_and_scales_with_overconfidence(
     assert s["mean_lo"] * 0.9 <= s["mean"] <= s["mean_hi"] * 1.1, s
     over = F.vo_step_nees(gt, F.scale_covariance(vo, 0.01))
     assert over["mean"] == pytest.approx(100 * s["mean"], rel=1e-9)
+
+
+def test_schema_process_noise_mirrors_the_library_defaults():
+    from dataclasses import asdict
+
+    from fusion import ProcessNoise
+
+    from isac_sim.scenario import FusionProcessNoise
+
+    assert FusionProcessNoise().model_dump() == asdict(ProcessNoise())
