@@ -85,7 +85,9 @@ def _cmd_train(args) -> int:
     tc = TrainConfig(optimizer=args.optimizer, lr=args.lr, epochs=args.epochs,
                      patience=args.patience, batch_size=args.batch_size, min_len=args.min_len,
                      max_len=args.max_len, kappa=args.kappa, nll_weight=args.nll_weight,
-                     hflip=not args.no_hflip, pairs_per_epoch=args.pairs_per_epoch,
+                     hflip=not args.no_hflip, strides=tuple(args.strides),
+                     standardize=not args.no_standardize,
+                     lr_schedule=args.lr_schedule, pairs_per_epoch=args.pairs_per_epoch,
                      time_limit_min=args.time_limit_min, seed=args.seed, threads=args.threads,
                      device=args.device)
     tr = _sequence_folders(args.data, "--data")
@@ -96,7 +98,7 @@ def _cmd_train(args) -> int:
                          "validate on sequences of other world seeds")
     workdir = Path(args.workdir) if args.workdir else Path("runs") / "vo_train" / args.kind
     s = train(tr, va, model_cfg=mc, prep_cfg=pc, train_cfg=tc, workdir=workdir, out=args.out,
-              resume=args.resume, progress=not args.quiet,
+              resume=args.resume, init=args.init, progress=not args.quiet,
               log=(lambda *a, **k: None) if args.quiet else print)
     (workdir / "summary.json").write_text(json.dumps(s, indent=1))
     print(f"{args.kind}: best epoch {s['best_epoch']} of {s['epochs']}, validation pose loss "
@@ -172,6 +174,16 @@ def register(sub) -> None:
     t.add_argument("--kappa", type=float, default=100.0, help="rotation weight of the loss")
     t.add_argument("--nll-weight", type=float, default=1.0, help="weight of the Gaussian NLL term")
     t.add_argument("--no-hflip", action="store_true", help="no left-right mirror augmentation")
+    t.add_argument("--strides", type=int, nargs="+", default=[1], metavar="S",
+                   help="frame strides drawn per batch (e.g. 1 1 2 3: half the batches of "
+                        "consecutive frames, the rest at 2x and 3x the speed; default 1)")
+    t.add_argument("--init", default=None, metavar="CKPT",
+                   help="start from this checkpoint's weights (fine-tune; its model and "
+                        "preprocessing configs are used)")
+    t.add_argument("--no-standardize", action="store_true",
+                   help="do not standardise the outputs by the training labels' mean and std")
+    t.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
+                   help="constant lr (the paper) or cosine annealing to 0 over --epochs")
     t.add_argument("--pairs-per-epoch", type=int, default=None)
     t.add_argument("--time-limit-min", type=float, default=None,
                    help="stop after this much training time and export the best epoch")

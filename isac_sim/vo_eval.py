@@ -68,8 +68,27 @@ def _json_safe(obj):
     return obj
 
 
-def _reused_runs(reuse, folders, methods, lengths, log):
-    """Return ``(runs, methods still to run)``: MethodRuns re-scored from an earlier output."""
+LEARNED = ("clstm", "deepvo")
+
+
+def _checkpoint_sha256(method: str, checkpoints: dict[str, str]) -> str:
+    """Return the sha256 of the checkpoint file a learned ``method`` would load now."""
+    import hashlib  # noqa: PLC0415
+
+    from vo import VOInputError  # noqa: PLC0415
+    from vo.learned import resolve_checkpoint  # noqa: PLC0415
+
+    try:
+        path = resolve_checkpoint(checkpoints.get(method) or method)
+    except VOInputError as e:
+        raise InputError(f"--{method}", e.problem, e.fix) from None
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _reused_runs(reuse, folders, methods, lengths, log, checkpoints=None):
+    """Return ``(runs, methods still to run)``: MethodRuns re-scored from an earlier output.
+    A learned method is re-scored only if the earlier run used the same checkpoint file (its
+    sha256 in results.json); otherwise it runs again."""
     if reuse is None:
         return [], methods
     from vo.data import read_kitti_poses, read_kitti_sequence  # noqa: PLC0415
@@ -80,9 +99,16 @@ def _reused_runs(reuse, folders, methods, lengths, log):
     if not res_path.exists():
         raise InputError("--reuse", f"{d} holds no results.json",
                          "pass an earlier `isac-sim vo eval --out` folder")
-    old = json.loads(res_path.read_text())["sequences"]
+    old_all = json.loads(res_path.read_text())
+    old = old_all["sequences"]
     runs, todo = [], []
     for m in methods:
+        if m in LEARNED:
+            then = (old_all.get("checkpoint_sha256") or {}).get(m)
+            if then != _checkpoint_sha256(m, checkpoints or {}):
+                log(f"{m}: {d} was made with another checkpoint; running it again")
+                todo.append(m)
+                continue
         files = [d / m / f"{f.name}.txt" for f in folders]
         if not all(p.exists() and m in old.get(f.name, {}) for p, f in zip(files, folders)):
             todo.append(m)
@@ -130,7 +156,7 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
             raise InputError("--sequences", f"none of {sequences} is under {data}",
                              "check the sequence names")
     lengths = tuple(lengths_m) if lengths_m else KITTI_LENGTHS_M
-    reused, todo = _reused_runs(reuse, folders, list(methods), lengths, log)
+    reused, todo = _reused_runs(reuse, folders, list(methods), lengths, log, checkpoints)
     runs = evaluate_sequences(folders, todo, checkpoints=checkpoints,
                               camera_height_m=camera_height_m, lengths=lengths,
                               max_frames=max_frames, progress=progress, log=log,
@@ -142,6 +168,8 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
     summ["lengths_m"] = list(lengths)
     summ["data"] = [str(f) for f in folders]
     summ["checkpoints"] = dict(checkpoints or {})
+    summ["checkpoint_sha256"] = {m: _checkpoint_sha256(m, checkpoints or {})
+                                 for m in methods if m in LEARNED}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     import numpy as np  # noqa: PLC0415

@@ -60,7 +60,8 @@ camera:                          # the camera twin: textured frames of the same 
   depth: false
   lighting: {sky: sunsky, sun_elevation_deg: 40, sun_azimuth_deg: 135, turbidity: 3}
 vo:                              # visual odometry on the rendered frames (docs/fusion.md)
-  method: geometric_mono         # clstm | deepvo | geometric_mono | geometric_stereo | file
+  method: clstm                  # the shipped C-LSTM; deepvo | geometric_mono | geometric_stereo | file
+  checkpoint: default            # vo/checkpoints/clstm.pt (or a .pt from `isac-sim vo train`)
   cov_model: method              # the method's own per-step covariance, times cov_scale
 fusion:                          # the VO + radio EKF (docs/fusion.md)
   mode: tight                    # tight: per-BS ToA + AoA updates; loose: radio position fixes

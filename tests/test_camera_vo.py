@@ -65,3 +65,27 @@ def test_essential_matrix_recovers_the_true_motion(seq):
         dir_err.append(np.degrees(np.arccos(np.clip(float(t.ravel() @ tt), -1, 1))))
     assert np.median(rot_err) < 0.5, rot_err
     assert np.median(dir_err) < 10.0, dir_err
+
+
+@pytest.mark.parametrize("name", ["clstm", "deepvo"])
+def test_shipped_learned_models_measure_the_default_worlds_motion(seq, name):
+    """The shipped checkpoints on rendered frame pairs of scenes/default.yaml's world (a city
+    no model was trained on): forward step and heading change against the ground truth."""
+    from vo.learned import CHECKPOINT_DIR, load_model
+
+    if not (CHECKPOINT_DIR / f"{name}.pt").exists():
+        pytest.skip("shipped model missing")
+    m = load_model(name)
+    mean_fwd = float(m.model.target_mean[2])  # what a model that learned nothing would say
+    fwd_err, yaw_err, mean_err = [], [], []
+    for k in range(0, len(seq), 2):
+        T_est, _ = m.predict(np.stack([seq.image(k), seq.image(k + 1)]))
+        T = np.linalg.inv(seq.T_world_cam[k]) @ seq.T_world_cam[k + 1]  # camera k -> k+1
+        fwd_err.append(abs(T_est[0][2, 3] - T[2, 3]) / max(T[2, 3], 0.1))
+        mean_err.append(abs(mean_fwd - T[2, 3]) / max(T[2, 3], 0.1))
+        yaw_err.append(np.degrees(Rotation.from_matrix(T_est[0][:3, :3] @ T[:3, :3].T).magnitude()))
+    # measured (single pairs, the LSTM from a zero state): forward error median 7.8 % (C-LSTM),
+    # 12.7 % (DeepVO), the training-mean predictor 20 %; heading error < 0.06 deg
+    assert np.median(fwd_err) < 0.15, fwd_err
+    assert np.median(fwd_err) < 0.7 * np.median(mean_err), (fwd_err, mean_err)
+    assert np.median(yaw_err) < 0.5, yaw_err

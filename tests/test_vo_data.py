@@ -224,3 +224,37 @@ def test_vo_dataset_renders_a_tiny_kitti_sequence(tmp_path):
 
     man = json.loads((out / "dataset.json").read_text())
     assert man["sequences"][0]["seed"] == 4242 and man["sequences"][0]["frames"] == 6
+
+
+def test_frame_strides_give_exact_composed_labels(tmp_path):
+    rng = np.random.default_rng(8)
+    write_sequence(tmp_path / "00", rng, n=14)
+    pre = Preprocessor(PreprocessConfig(image_size=(64, 128)))
+    ds = SequenceSet.from_folders([tmp_path / "00"], pre)
+    pre.fit_mean(ds.frames)
+    from vo.data import read_kitti_sequence, relative_pose_vectors
+
+    T = read_kitti_sequence(tmp_path / "00").T_world_cam
+    for k_st in (2, 3):
+        # independent truth: the relative pose of frames k, k + st from the absolute poses
+        ref = np.array([relative_pose_vectors(T[[k, k + k_st]])[0] for k in range(len(T) - k_st)])
+        np.testing.assert_allclose(ds.strided_labels(0, k_st), ref, atol=1e-5)
+    plan = ds.epoch_batches(np.random.default_rng(1), batch_size=2, min_len=2, max_len=3,
+                            strides=(1, 3))
+    assert {len(it) for items, _ in plan for it in items} == {2, 3}
+    items, L = next((items, L) for items, L in plan if len(items[0]) == 3)
+    x, y = ds.batch(items, L)
+    i, s, stride = items[0]
+    np.testing.assert_allclose(x[0] + pre.mean_rgb.reshape(1, 3, 1, 1),
+                               ds.frames[i][s:s + L * stride + 1:stride].astype(np.float32), atol=1e-6)
+    np.testing.assert_allclose(y[0], ds.strided_labels(i, stride)[s:s + L * stride:stride])
+    # every window fits: the last frame index is at most N - 1
+    assert max(it[1] + L * (it[2] if len(it) > 2 else 1) for items, L in plan for it in items) <= 13
+    # the default draws the same batches as before the option existed
+    a = ds.epoch_batches(np.random.default_rng(2), batch_size=2, min_len=2, max_len=3)
+    b = ds.epoch_batches(np.random.default_rng(2), batch_size=2, min_len=2, max_len=3, strides=(1,))
+    assert a == b
+    from vo.train import TrainConfig
+
+    with pytest.raises(VOInputError, match="strides"):
+        TrainConfig(strides=(0, 1))

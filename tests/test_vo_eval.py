@@ -249,3 +249,35 @@ def test_vo_eval_reuse_rescoring(tmp_path, capsys):
         assert rb[k] == (None if ra[k] is None else pytest.approx(ra[k], rel=1e-12)), k
     assert ra["n_segments"] > 0
     assert main(args + ["--out", str(b), "--reuse", str(tmp_path / "nothing")]) == 2
+
+
+def test_vo_eval_reuse_reruns_a_learned_method_made_with_another_checkpoint(tmp_path):
+    from isac_sim.vo_eval import _checkpoint_sha256, _reused_runs
+    from tests.test_vo_api import write_kitti
+    from tests.vo_synth import StreetWorld, default_K, drive_poses, render_sequence
+
+    K = default_K()
+    T = drive_poses(6, step_m=1.0)
+    left, _ = render_sequence(StreetWorld(np.random.default_rng(7)), T, K)
+    write_kitti(tmp_path / "data" / "00", K, T, left, height_m=1.65)
+    d = tmp_path / "old"
+    (d / "clstm").mkdir(parents=True)
+    (d / "clstm" / "00.txt").write_text((tmp_path / "data" / "00" / "poses.txt").read_text())
+    rec = {"runtime_s": 1.0, "frames_per_s": 6.0, "availability": 1.0, "nees_mean": 6.0,
+           "nees_median": 5.0}
+    ckpt = tmp_path / "other.pt"
+    ckpt.write_bytes(b"not the shipped model")
+    for sha, reused in ((_checkpoint_sha256("clstm", {}), True), ("0" * 64, False)):
+        (d / "results.json").write_text(json.dumps(
+            {"sequences": {"00": {"clstm": rec}}, "checkpoint_sha256": {"clstm": sha}}))
+        msgs = []
+        runs, todo = _reused_runs(d, [tmp_path / "data" / "00"], ["clstm"], (3.0,), msgs.append)
+        assert (len(runs) == 1 and todo == []) if reused else (runs == [] and todo == ["clstm"])
+        assert ("another checkpoint" in " ".join(msgs)) != reused
+    # the same old results with another checkpoint asked for now: run again
+    (d / "results.json").write_text(json.dumps(
+        {"sequences": {"00": {"clstm": rec}},
+         "checkpoint_sha256": {"clstm": _checkpoint_sha256("clstm", {})}}))
+    runs, todo = _reused_runs(d, [tmp_path / "data" / "00"], ["clstm"], (3.0,), print,
+                              {"clstm": str(ckpt)})
+    assert todo == ["clstm"]

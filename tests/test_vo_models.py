@@ -173,3 +173,31 @@ def test_detached_variance_head_leaves_the_pose_features_alone():
     d = _tiny("clstm").to_dict()
     d.pop("var_head")
     assert ModelConfig.from_dict(d).var_head == "shared"
+
+
+def test_output_standardisation_starts_at_the_label_mean_and_variance():
+    torch.manual_seed(3)
+    m = build_model(_tiny()).eval()
+    mean = np.array([0.01, -0.002, 0.7, 0.0, 0.003, 0.0])
+    std = np.array([0.02, 0.004, 0.2, 0.001, 0.02, 0.002])
+    m.set_target_stats(mean, std)
+    pose, lv, _ = m(torch.randn(2, 4, 3, 64, 128))
+    # zero-initialised head: the untrained model is the mean predictor with the labels' variance
+    torch.testing.assert_close(pose, torch.tensor(mean, dtype=torch.float32).expand(2, 3, 6))
+    torch.testing.assert_close(lv, torch.tensor(np.log(std ** 2), dtype=torch.float32).expand(2, 3, 6))
+    # each output moves on its label's scale: d pose / d head bias = std
+    m.head.bias.grad = None
+    pose, _, _ = m(torch.randn(1, 2, 3, 64, 128))
+    pose[..., 2].sum().backward()
+    assert float(m.head.bias.grad[2]) == pytest.approx(std[2] * 1, rel=1e-5)
+
+
+def test_checkpoint_without_target_buffers_loads_as_identity():
+    torch.manual_seed(4)
+    m = build_model(_tiny())
+    sd = {k: v for k, v in m.state_dict().items() if not k.startswith("target_")}
+    m2 = build_model(_tiny())
+    m2.set_target_stats(np.ones(6), 2 * np.ones(6))
+    m2.load_state_dict(sd)  # strict: the missing buffers default to mean 0, std 1
+    torch.testing.assert_close(m2.target_mean, torch.zeros(6))
+    torch.testing.assert_close(m2.target_std, torch.ones(6))

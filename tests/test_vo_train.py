@@ -191,3 +191,44 @@ def test_shipped_checkpoints(name):
     T, cov = m.predict(imgs)
     assert T.shape == (2, 4, 4) and np.isfinite(T).all() and (np.linalg.eigvalsh(cov) > 0).all()
     assert Path(m.path).name == f"{name}.pt"
+
+
+def test_label_stats_with_and_without_mirroring():
+    from vo.data import hflip_labels
+    from vo.train import label_stats
+
+    rng = np.random.default_rng(5)
+    lab = [rng.normal([0.1, 0.0, 0.7, 0.0, 0.02, 0.01], 0.1, size=(50, 6)),
+           rng.normal(0.3, 0.2, size=(30, 6))]
+    allv = np.concatenate(lab)
+    m, s = label_stats(lab, hflip=False)
+    np.testing.assert_allclose(m, allv.mean(0))
+    np.testing.assert_allclose(s, allv.std(0))
+    m, s = label_stats(lab, hflip=True)
+    both = np.concatenate([allv, hflip_labels(allv)])
+    np.testing.assert_allclose(m, both.mean(0))
+    np.testing.assert_allclose(m[[0, 4, 5]], 0.0, atol=1e-12)  # mirrored components: mean 0
+    np.testing.assert_allclose(s, both.std(0))
+    _, s = label_stats([np.zeros((4, 6))], hflip=False)
+    assert (s == 1e-4).all()
+
+
+def test_cosine_schedule_anneals_to_zero(seqs, tmp_path):
+    tc = replace(TRAIN, lr_schedule="cosine", epochs=2)
+    train([seqs / "00"], [seqs / "02"], model_cfg=_cfg("deepvo"), prep_cfg=PREP, train_cfg=tc,
+          workdir=tmp_path / "c", progress=False, log=lambda *a: None)
+    ck = read_checkpoint(tmp_path / "c" / "last.pt")
+    lr_end = ck["optimizer"]["param_groups"][0]["lr"]
+    # the last of n steps of epoch 2 of 2 sets lr = lr0 (1 + cos(pi (1 + (n-1)/n) / 2)) / 2:
+    # at least 3/4 of the way (n >= 2), so below lr0 (1 + cos(3 pi / 4)) / 2 = 0.146 lr0, not 0
+    assert 0 < lr_end < 0.5 * (1 + np.cos(0.75 * np.pi)) * TRAIN.lr + 1e-12
+    with pytest.raises(VOInputError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")
+    # standardisation took the training labels' stats
+    sd = ck["state_dict"]
+    pre = Preprocessor(PREP)
+    ds = SequenceSet.from_folders([seqs / "00"], pre)
+    from vo.train import label_stats
+    mean, std = label_stats(ds.labels, hflip=True)
+    np.testing.assert_allclose(sd["target_mean"].numpy(), mean, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(sd["target_std"].numpy(), std, rtol=1e-5)

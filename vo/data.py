@@ -322,9 +322,23 @@ class SequenceSet:
     def num_pairs(self) -> int:
         return int(sum(len(lab) for lab in self.labels))
 
-    def windows(self, length: int) -> list[tuple[int, int]]:
-        """Return ``(sequence, start)`` of all sub-sequences of ``length`` pairs."""
-        return [(i, s) for i, lab in enumerate(self.labels) for s in range(len(lab) - length + 1)]
+    def windows(self, length: int, stride: int = 1) -> list[tuple[int, int]]:
+        """Return ``(sequence, start)`` of all sub-sequences of ``length`` pairs of frames
+        ``stride`` apart (frames ``start, start + stride, ..., start + length * stride``)."""
+        return [(i, s) for i, lab in enumerate(self.labels)
+                for s in range(len(lab) - length * stride + 1)]
+
+    def strided_labels(self, i: int, stride: int) -> np.ndarray:
+        """Return the labels ``(N_i - stride, 6)`` of sequence ``i``'s frame pairs ``(k, k +
+        stride)``: the exact composition ``T_rel[k] ... T_rel[k + stride - 1]``."""
+        if stride == 1:
+            return self.labels[i]
+        cache = self.__dict__.setdefault("_strided", {})
+        if (i, stride) not in cache:
+            T = chain(vector_to_matrix(self.labels[i]))
+            rel = np.linalg.inv(T[:-stride]) @ T[stride:]
+            cache[(i, stride)] = matrix_to_vector(rel).astype(np.float32)
+        return cache[(i, stride)]
 
     def tiled_windows(self, length: int) -> list[tuple[int, int, int]]:
         """Return ``(sequence, start, length)`` tiling every sequence with windows of ``length``
@@ -336,26 +350,33 @@ class SequenceSet:
         return out
 
     def epoch_batches(self, rng: np.random.Generator, *, batch_size: int, min_len: int,
-                      max_len: int, num_pairs: int | None = None) -> list[tuple[list, int]]:
-        """Return one epoch of random batches ``([(sequence, start), ...], length)``.
+                      max_len: int, num_pairs: int | None = None,
+                      strides: tuple[int, ...] = (1,)) -> list[tuple[list, int]]:
+        """Return one epoch of random batches ``([(sequence, start[, stride]), ...], length)``.
 
         Each batch has its own sub-sequence length drawn uniformly from ``min_len..max_len`` pairs
         (the paper's sub-sequences of varying length; one length per batch so it stacks) and
         ``batch_size`` start positions drawn uniformly over all windows of that length. The epoch
-        covers about ``num_pairs`` pairs (default: as many as the set has).
+        covers about ``num_pairs`` pairs (default: as many as the set has). ``strides``: frame
+        strides to draw from, one per batch (uniformly; repeat a value to weight it): a stride
+        of 2 pairs frames ``k, k+2`` with their exact composed label, i.e. the same world seen
+        at twice the speed (items then carry the stride as a third entry). The default ``(1,)``
+        draws nothing extra, so its batches are those of a run without the option.
         """
         total = self.num_pairs if num_pairs is None else num_pairs
         batches = []
         done = 0
-        cache: dict[int, list] = {}
+        cache: dict[tuple[int, int], list] = {}
         while done < total:
             L = int(rng.integers(min_len, max_len + 1))
-            win = cache.setdefault(L, self.windows(L))
+            st = int(strides[int(rng.integers(len(strides)))]) if len(strides) > 1 else int(strides[0])
+            win = cache.setdefault((L, st), self.windows(L, st))
             if not win:
-                raise VOInputError("train.max_len", f"no sequence has {L} pairs",
+                raise VOInputError("train.max_len", f"no sequence has {L} pairs"
+                                   + (f" at frame stride {st}" if st > 1 else ""),
                                    "use shorter sub-sequences or longer sequences")
             pick = rng.integers(0, len(win), size=batch_size)
-            batches.append(([win[j] for j in pick], L))
+            batches.append(([win[j] if st == 1 else (*win[j], st) for j in pick], L))
             done += batch_size * L
         return batches
 
@@ -363,9 +384,15 @@ class SequenceSet:
               ) -> tuple[np.ndarray, np.ndarray]:
         """Return ``frames (B, L+1, 3, H, W)`` float32 (mean subtracted) and ``labels (B, L, 6)``
         of sub-sequences ``items`` ``[(sequence, start), ...]`` of ``length`` pairs; items with
-        ``flip[b]`` True are mirrored left-right (labels by :func:`hflip_labels`)."""
-        x = np.stack([self.frames[i][s:s + length + 1] for i, s in items]).astype(np.float32)
-        y = np.stack([self.labels[i][s:s + length] for i, s in items])
+        ``flip[b]`` True are mirrored left-right (labels by :func:`hflip_labels`). An item
+        ``(sequence, start, stride)`` takes every ``stride``-th frame (see :meth:`epoch_batches`)."""
+        def parts(it):
+            return (it[0], it[1], it[2] if len(it) > 2 else 1)
+
+        x = np.stack([self.frames[i][s:s + length * st + 1:st]
+                      for i, s, st in map(parts, items)]).astype(np.float32)
+        y = np.stack([self.strided_labels(i, st)[s:s + length * st:st]
+                      for i, s, st in map(parts, items)])
         if flip is not None and flip.any():
             x[flip] = x[flip][..., ::-1]
             y[flip] = hflip_labels(y[flip])

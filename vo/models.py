@@ -245,6 +245,11 @@ class VOModel(nn.Module):
         shared = cfg.uncertainty and cfg.var_head == "shared"
         self.head = nn.Linear(d, 12 if shared else 6)
         self.var_head = nn.Linear(d, 6) if cfg.uncertainty and not shared else None
+        # Output standardisation: pose = target_mean + target_std * head(h), log-variance
+        # = var_head(h) + 2 log target_std. Identity (0, 1) until set_target_stats is called,
+        # so checkpoints written before these buffers existed load unchanged.
+        self.register_buffer("target_mean", torch.zeros(6))
+        self.register_buffer("target_std", torch.ones(6))
         # Start the pose at 0 and the log-variance near a sane value (std ~ 0.05 m / 0.005 rad).
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
@@ -258,6 +263,24 @@ class VOModel(nn.Module):
     @property
     def kind(self) -> str:
         return self.config.kind
+
+    @torch.no_grad()
+    def set_target_stats(self, mean, std) -> None:
+        """Standardise the outputs by the training labels' per-component ``mean`` and ``std``
+        (6,): the untrained model then predicts the mean pose with a log-variance equal to the
+        labels' variance (the mean predictor, calibrated), and each output moves on the scale of
+        its label instead of having to learn a 0.7 m forward bias through lr-sized steps."""
+        self.target_mean.copy_(torch.as_tensor(np.asarray(mean, dtype=np.float32)))
+        self.target_std.copy_(torch.as_tensor(np.asarray(std, dtype=np.float32)))
+        if self.config.uncertainty:
+            lin, off = (self.head, 6) if self.var_head is None else (self.var_head, 0)
+            lin.bias[off:off + 6] = 0.0
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Checkpoints written before output standardisation have no target buffers: identity.
+        for name, value in (("target_mean", 0.0), ("target_std", 1.0)):
+            state_dict.setdefault(prefix + name, torch.full((6,), value))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def encode_pairs(self, frames: torch.Tensor) -> torch.Tensor:
         """Return pair features ``(B, T, D)`` of ``frames (B, T+1, 3, H, W)``."""
@@ -280,10 +303,11 @@ class VOModel(nn.Module):
         b, t, d = x.shape
         h = self.fc(x.reshape(b * t, d))
         y = self.head(h).reshape(b, t, -1)
-        pose = y[..., :6]
+        pose = self.target_mean + self.target_std * y[..., :6]
         if not self.config.uncertainty:
             return pose, None, state
         lv = y[..., 6:] if self.var_head is None else self.var_head(h.detach()).reshape(b, t, 6)
+        lv = lv + 2.0 * torch.log(self.target_std)
         return pose, lv.clamp(-20.0, 10.0), state
 
     def forward(self, frames: torch.Tensor, state=None):

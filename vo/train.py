@@ -51,7 +51,10 @@ class TrainConfig:
     ``epochs`` at most (paper 200); ``patience`` epochs without a better validation loss before
     stopping; ``batch_size`` sub-sequences a batch of ``min_len..max_len`` pairs; ``kappa``
     rotation weight; ``nll_weight`` / ``nll_detach`` the uncertainty term; ``hflip`` mirror
-    augmentation; ``grad_clip`` max gradient norm (0 = off); ``pairs_per_epoch`` (None = the
+    augmentation; ``strides`` frame strides drawn per batch (:meth:`SequenceSet.epoch_batches`;
+    ``(1,)``: consecutive frames only, the paper); ``standardize`` the outputs by the training labels' mean and std
+    (:meth:`~vo.models.VOModel.set_target_stats`); ``lr_schedule`` "constant" (the paper) or
+    "cosine" (lr annealed per step to 0 over ``epochs``); ``grad_clip`` max gradient norm (0 = off); ``pairs_per_epoch`` (None = the
     training set's pairs); ``time_limit_min`` stop (and export) after this much training time;
     ``checkpoint_every_min``; ``seed``; ``threads`` torch CPU threads; ``device`` "auto" | "cpu" |
     "cuda"."""
@@ -68,6 +71,9 @@ class TrainConfig:
     nll_weight: float = 1.0
     nll_detach: bool = True
     hflip: bool = True
+    strides: tuple[int, ...] = (1,)
+    standardize: bool = True
+    lr_schedule: Literal["constant", "cosine"] = "constant"
     grad_clip: float = 5.0
     pairs_per_epoch: int | None = None
     time_limit_min: float | None = None
@@ -77,12 +83,19 @@ class TrainConfig:
     device: str = "auto"
 
     def __post_init__(self):
+        object.__setattr__(self, "strides", tuple(int(v) for v in self.strides))
+        if not self.strides or min(self.strides) < 1:
+            raise VOInputError("train.strides", f"{list(self.strides)} are not frame strides",
+                               "give positive integers, e.g. 1 1 2 3")
         if self.optimizer not in ("adagrad", "adam"):
             raise VOInputError("train.optimizer", f"unknown optimizer {self.optimizer!r}",
                                "use adagrad or adam")
         if not 1 <= self.min_len <= self.max_len:
             raise VOInputError("train.min_len", f"{self.min_len}..{self.max_len} is not a range",
                                "give 1 <= min_len <= max_len")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise VOInputError("train.lr_schedule", f"unknown schedule {self.lr_schedule!r}",
+                               "use constant or cosine")
         if self.batch_size < 1 or self.lr <= 0:
             raise VOInputError("train", "batch_size and lr must be positive", "fix the values")
 
@@ -101,6 +114,18 @@ def gaussian_nll(pose: torch.Tensor, log_var: torch.Tensor, target: torch.Tensor
     dropped) over all steps and components; ``detach``: no gradient to the pose through it."""
     e = (pose.detach() if detach else pose) - target
     return 0.5 * (e ** 2 * torch.exp(-log_var) + log_var).mean()
+
+
+def label_stats(labels: list[np.ndarray], *, hflip: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Return the per-component mean and std (6,) of the training labels; with ``hflip`` over
+    the labels and their mirror images (the distribution training sees: the mirrored components
+    then have mean 0). Stds are floored at 1e-4 (a component that never varies)."""
+    from .data import hflip_labels  # noqa: PLC0415
+
+    lab = np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1, 6) for v in labels])
+    if hflip:
+        lab = np.concatenate([lab, hflip_labels(lab)])
+    return lab.mean(0), np.maximum(lab.std(0), 1e-4)
 
 
 # ------------------------------------------------------------------------------- checkpoints
@@ -241,13 +266,17 @@ def _set_rng_state(rng: np.random.Generator, state: dict) -> None:
 def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
           model_cfg: ModelConfig, prep_cfg: PreprocessConfig, train_cfg: TrainConfig,
           workdir: PathLike, out: PathLike | None = None, resume: bool = False,
-          progress: bool = True, log: Callable[[str], None] = print) -> dict:
+          init: PathLike | None = None, progress: bool = True,
+          log: Callable[[str], None] = print) -> dict:
     """Train a model and return a summary dict (best epoch, validation figures, pairs/s).
 
     ``train_folders`` / ``val_folders``: KITTI sequence folders with poses. ``workdir`` holds
     ``last.pt`` / ``best.pt`` and ``history.json``; ``out`` receives the exported best model.
     ``resume``: continue from ``workdir/last.pt`` (its configs are used; a different model kind
-    or image size than the checkpoint's raises :class:`VOInputError`).
+    or image size than the checkpoint's raises :class:`VOInputError`). ``init``: start a new
+    run from the weights of this checkpoint (fine-tuning with a fresh optimiser and schedule;
+    the checkpoint's model and preprocessing configs, mean RGB and output standardisation are
+    kept, since its weights expect them).
     """
     import json  # noqa: PLC0415
 
@@ -276,6 +305,15 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
     elif last_path.exists():
         raise VOInputError(str(last_path), "a training run already lives in this work folder",
                            "pass --resume to continue it, or choose another --workdir")
+    ck_init = None
+    if init is not None and ck is None:
+        ck_init = read_checkpoint(init)
+        if ck_init["kind"] != model_cfg.kind:
+            raise VOInputError(str(init), f"holds a {ck_init['kind']} model, not a {model_cfg.kind}",
+                               f"start from a {model_cfg.kind} checkpoint or pass --kind "
+                               f"{ck_init['kind']}")
+        model_cfg = ModelConfig.from_dict(ck_init["model_config"])
+        prep_cfg = PreprocessConfig.from_dict(ck_init["preprocess"])
     if tuple(prep_cfg.image_size) != tuple(model_cfg.image_size):
         raise VOInputError("image_size", f"preprocessing gives {prep_cfg.image_size}, the model "
                            f"takes {model_cfg.image_size}", "use one image size for both")
@@ -293,8 +331,8 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
     pre = Preprocessor(prep_cfg)
     log(f"loading {len(train_folders)} training and {len(val_folders)} validation sequences")
     tr = SequenceSet.from_folders(train_folders, pre, progress=progress)
-    if ck is not None:
-        pre.mean_rgb = np.asarray(ck["mean_rgb"], dtype=np.float32)
+    if ck is not None or ck_init is not None:
+        pre.mean_rgb = np.asarray((ck or ck_init)["mean_rgb"], dtype=np.float32)
     else:
         pre.fit_mean(tr.frames)
     va = SequenceSet.from_folders(val_folders, pre, progress=progress)
@@ -302,10 +340,23 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
         f"mean RGB {np.round(pre.mean_rgb, 4).tolist()}")
 
     model = build_model(model_cfg).to(device)
+    if ck_init is not None:
+        model.load_state_dict(ck_init["state_dict"])
+        log(f"initialised from {init} (epoch {ck_init.get('best_epoch', '?')} of its run)")
+    elif ck is None and train_cfg.standardize:
+        mean, std = label_stats([tr.strided_labels(i, st) for st in train_cfg.strides
+                                 for i in range(len(tr.labels))], hflip=train_cfg.hflip)
+        model.set_target_stats(mean, std)
+        log(f"output standardisation: mean {np.round(mean, 4).tolist()}, "
+            f"std {np.round(std, 4).tolist()}")
     opt = _optimizer(model, train_cfg)
     state = {"epoch": 0, "step_in_epoch": 0, "epoch_rng": None, "best_val": math.inf,
              "best_epoch": -1, "bad_epochs": 0, "history": [], "train_time_s": 0.0,
-             "train_sequences": tr.names, "val_sequences": va.names}
+             "train_sequences": tr.names, "val_sequences": va.names,
+             "init_from": None if ck_init is None else {
+                 "path": str(init), "git_hash": ck_init.get("git_hash"),
+                 "train_time_s": ck_init.get("train_time_s"),
+                 "train_config": ck_init.get("train_config")}}
     if ck is not None:
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
@@ -333,7 +384,8 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
             state["epoch_rng"] = _rng_state(rng)
         _set_rng_state(rng, state["epoch_rng"])
         plan = tr.epoch_batches(rng, batch_size=train_cfg.batch_size, min_len=train_cfg.min_len,
-                                max_len=train_cfg.max_len, num_pairs=train_cfg.pairs_per_epoch)
+                                max_len=train_cfg.max_len, num_pairs=train_cfg.pairs_per_epoch,
+                                strides=train_cfg.strides)
         flips = [rng.random(len(items)) < (0.5 if train_cfg.hflip else 0.0) for items, _ in plan]
         model.train()
         t_ep = time.monotonic()
@@ -356,6 +408,10 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
                 if log_var is not None and train_cfg.nll_weight > 0:
                     loss = loss + train_cfg.nll_weight * gaussian_nll(
                         pose, log_var, y, detach=train_cfg.nll_detach)
+                if train_cfg.lr_schedule == "cosine":
+                    frac = min(1.0, (state["epoch"] + j / len(plan)) / train_cfg.epochs)
+                    for g in opt.param_groups:
+                        g["lr"] = train_cfg.lr * 0.5 * (1.0 + math.cos(math.pi * frac))
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if train_cfg.grad_clip > 0:
