@@ -85,10 +85,10 @@ def _checkpoint_sha256(method: str, checkpoints: dict[str, str]) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _reused_runs(reuse, folders, methods, lengths, log, checkpoints=None):
+def _reused_runs(reuse, folders, methods, lengths, log, shas=None):
     """Return ``(runs, methods still to run)``: MethodRuns re-scored from an earlier output.
     A learned method is re-scored only if the earlier run used the same checkpoint file (its
-    sha256 in results.json); otherwise it runs again."""
+    sha256 in results.json equals ``shas[method]``); otherwise it runs again."""
     if reuse is None:
         return [], methods
     from vo.data import read_kitti_poses, read_kitti_sequence  # noqa: PLC0415
@@ -105,7 +105,7 @@ def _reused_runs(reuse, folders, methods, lengths, log, checkpoints=None):
     for m in methods:
         if m in LEARNED:
             then = (old_all.get("checkpoint_sha256") or {}).get(m)
-            if then != _checkpoint_sha256(m, checkpoints or {}):
+            if then != (shas or {}).get(m):
                 log(f"{m}: {d} was made with another checkpoint; running it again")
                 todo.append(m)
                 continue
@@ -156,7 +156,8 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
             raise InputError("--sequences", f"none of {sequences} is under {data}",
                              "check the sequence names")
     lengths = tuple(lengths_m) if lengths_m else KITTI_LENGTHS_M
-    reused, todo = _reused_runs(reuse, folders, list(methods), lengths, log, checkpoints)
+    shas = {m: _checkpoint_sha256(m, checkpoints or {}) for m in methods if m in LEARNED}
+    reused, todo = _reused_runs(reuse, folders, list(methods), lengths, log, shas)
     runs = evaluate_sequences(folders, todo, checkpoints=checkpoints,
                               camera_height_m=camera_height_m, lengths=lengths,
                               max_frames=max_frames, progress=progress, log=log,
@@ -168,8 +169,7 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
     summ["lengths_m"] = list(lengths)
     summ["data"] = [str(f) for f in folders]
     summ["checkpoints"] = dict(checkpoints or {})
-    summ["checkpoint_sha256"] = {m: _checkpoint_sha256(m, checkpoints or {})
-                                 for m in methods if m in LEARNED}
+    summ["checkpoint_sha256"] = shas
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     import numpy as np  # noqa: PLC0415

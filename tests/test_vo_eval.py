@@ -271,7 +271,8 @@ def test_vo_eval_reuse_reruns_a_learned_method_made_with_another_checkpoint(tmp_
         (d / "results.json").write_text(json.dumps(
             {"sequences": {"00": {"clstm": rec}}, "checkpoint_sha256": {"clstm": sha}}))
         msgs = []
-        runs, todo = _reused_runs(d, [tmp_path / "data" / "00"], ["clstm"], (3.0,), msgs.append)
+        runs, todo = _reused_runs(d, [tmp_path / "data" / "00"], ["clstm"], (3.0,), msgs.append,
+                                  {"clstm": _checkpoint_sha256("clstm", {})})
         assert (len(runs) == 1 and todo == []) if reused else (runs == [] and todo == ["clstm"])
         assert ("another checkpoint" in " ".join(msgs)) != reused
     # the same old results with another checkpoint asked for now: run again
@@ -279,5 +280,5 @@ def test_vo_eval_reuse_reruns_a_learned_method_made_with_another_checkpoint(tmp_
         {"sequences": {"00": {"clstm": rec}},
          "checkpoint_sha256": {"clstm": _checkpoint_sha256("clstm", {})}}))
     runs, todo = _reused_runs(d, [tmp_path / "data" / "00"], ["clstm"], (3.0,), print,
-                              {"clstm": str(ckpt)})
+                              {"clstm": _checkpoint_sha256("clstm", {"clstm": str(ckpt)})})
     assert todo == ["clstm"]

@@ -277,6 +277,7 @@ class SequenceSet:
     labels: list[np.ndarray]
     names: list[str]
     preprocessor: Preprocessor = field(default_factory=Preprocessor)
+    _strided: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def from_folders(cls, folders: list[PathLike], preprocessor: Preprocessor, *,
@@ -333,12 +334,11 @@ class SequenceSet:
         stride)``: the exact composition ``T_rel[k] ... T_rel[k + stride - 1]``."""
         if stride == 1:
             return self.labels[i]
-        cache = self.__dict__.setdefault("_strided", {})
-        if (i, stride) not in cache:
+        if (i, stride) not in self._strided:
             T = chain(vector_to_matrix(self.labels[i]))
             rel = np.linalg.inv(T[:-stride]) @ T[stride:]
-            cache[(i, stride)] = matrix_to_vector(rel).astype(np.float32)
-        return cache[(i, stride)]
+            self._strided[(i, stride)] = matrix_to_vector(rel).astype(np.float32)
+        return self._strided[(i, stride)]
 
     def tiled_windows(self, length: int) -> list[tuple[int, int, int]]:
         """Return ``(sequence, start, length)`` tiling every sequence with windows of ``length``
@@ -369,7 +369,8 @@ class SequenceSet:
         cache: dict[tuple[int, int], list] = {}
         while done < total:
             L = int(rng.integers(min_len, max_len + 1))
-            st = int(strides[int(rng.integers(len(strides)))]) if len(strides) > 1 else int(strides[0])
+            # no draw for a single stride, so the default plan is the one from before the option
+            st = int(strides[int(rng.integers(len(strides)))] if len(strides) > 1 else strides[0])
             win = cache.setdefault((L, st), self.windows(L, st))
             if not win:
                 raise VOInputError("train.max_len", f"no sequence has {L} pairs"

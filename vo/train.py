@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from . import VOInputError
-from .data import SequenceSet
+from .data import SequenceSet, hflip_labels
 from .models import ModelConfig, build_model, count_parameters
 from .preprocess import PreprocessConfig, Preprocessor
 
@@ -51,11 +51,12 @@ class TrainConfig:
     ``epochs`` at most (paper 200); ``patience`` epochs without a better validation loss before
     stopping; ``batch_size`` sub-sequences a batch of ``min_len..max_len`` pairs; ``kappa``
     rotation weight; ``nll_weight`` / ``nll_detach`` the uncertainty term; ``hflip`` mirror
-    augmentation; ``strides`` frame strides drawn per batch (:meth:`SequenceSet.epoch_batches`;
-    ``(1,)``: consecutive frames only, the paper); ``standardize`` the outputs by the training labels' mean and std
+    augmentation; ``strides`` frame strides drawn per batch
+    (:meth:`SequenceSet.epoch_batches`; ``(1,)``: consecutive frames only, the paper);
+    ``standardize`` the outputs by the training labels' mean and std
     (:meth:`~vo.models.VOModel.set_target_stats`); ``lr_schedule`` "constant" (the paper) or
-    "cosine" (lr annealed per step to 0 over ``epochs``); ``grad_clip`` max gradient norm (0 = off); ``pairs_per_epoch`` (None = the
-    training set's pairs); ``time_limit_min`` stop (and export) after this much training time;
+    "cosine" (lr annealed per step to 0 over ``epochs``); ``grad_clip`` max gradient norm
+    (0 = off); ``pairs_per_epoch`` (None = the training set's pairs); ``time_limit_min`` stop (and export) after this much training time;
     ``checkpoint_every_min``; ``seed``; ``threads`` torch CPU threads; ``device`` "auto" | "cpu" |
     "cuda"."""
 
@@ -120,8 +121,6 @@ def label_stats(labels: list[np.ndarray], *, hflip: bool) -> tuple[np.ndarray, n
     """Return the per-component mean and std (6,) of the training labels; with ``hflip`` over
     the labels and their mirror images (the distribution training sees: the mirrored components
     then have mean 0). Stds are floored at 1e-4 (a component that never varies)."""
-    from .data import hflip_labels  # noqa: PLC0415
-
     lab = np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1, 6) for v in labels])
     if hflip:
         lab = np.concatenate([lab, hflip_labels(lab)])
@@ -309,7 +308,8 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
     if init is not None and ck is None:
         ck_init = read_checkpoint(init)
         if ck_init["kind"] != model_cfg.kind:
-            raise VOInputError(str(init), f"holds a {ck_init['kind']} model, not a {model_cfg.kind}",
+            raise VOInputError(str(init),
+                               f"holds a {ck_init['kind']} model, not a {model_cfg.kind}",
                                f"start from a {model_cfg.kind} checkpoint or pass --kind "
                                f"{ck_init['kind']}")
         model_cfg = ModelConfig.from_dict(ck_init["model_config"])
