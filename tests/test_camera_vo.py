@@ -84,8 +84,8 @@ def test_shipped_learned_models_measure_the_default_worlds_motion(seq, name):
         fwd_err.append(abs(T_est[0][2, 3] - T[2, 3]) / max(T[2, 3], 0.1))
         mean_err.append(abs(mean_fwd - T[2, 3]) / max(T[2, 3], 0.1))
         yaw_err.append(np.degrees(Rotation.from_matrix(T_est[0][:3, :3] @ T[:3, :3].T).magnitude()))
-    # measured (single pairs, the LSTM from a zero state): forward error median 7.8 % (C-LSTM),
-    # 12.7 % (DeepVO), the training-mean predictor 20 %; heading error < 0.06 deg
+    # measured (single pairs, the LSTM from a zero state): forward error median 3.2 % (C-LSTM),
+    # 4.3 % (DeepVO), the training-mean predictor 20 %; heading error < 0.1 deg
     assert np.median(fwd_err) < 0.15, fwd_err
     assert np.median(fwd_err) < 0.7 * np.median(mean_err), (fwd_err, mean_err)
     assert np.median(yaw_err) < 0.5, yaw_err
