@@ -386,7 +386,8 @@ class SequenceSet:
         """Return ``frames (B, L+1, 3, H, W)`` float32 (mean subtracted) and ``labels (B, L, 6)``
         of sub-sequences ``items`` ``[(sequence, start), ...]`` of ``length`` pairs; items with
         ``flip[b]`` True are mirrored left-right (labels by :func:`hflip_labels`). An item
-        ``(sequence, start, stride)`` takes every ``stride``-th frame (see :meth:`epoch_batches`)."""
+        ``(sequence, start, stride)`` takes every ``stride``-th frame (see
+        :meth:`epoch_batches`)."""
         def parts(it):
             return (it[0], it[1], it[2] if len(it) > 2 else 1)
 

@@ -56,9 +56,9 @@ class TrainConfig:
     ``standardize`` the outputs by the training labels' mean and std
     (:meth:`~vo.models.VOModel.set_target_stats`); ``lr_schedule`` "constant" (the paper) or
     "cosine" (lr annealed per step to 0 over ``epochs``); ``grad_clip`` max gradient norm
-    (0 = off); ``pairs_per_epoch`` (None = the training set's pairs); ``time_limit_min`` stop (and export) after this much training time;
-    ``checkpoint_every_min``; ``seed``; ``threads`` torch CPU threads; ``device`` "auto" | "cpu" |
-    "cuda"."""
+    (0 = off); ``pairs_per_epoch`` (None = the training set's pairs); ``time_limit_min`` stop
+    (and export) after this much training time; ``checkpoint_every_min``; ``seed``; ``threads``
+    torch CPU threads; ``device`` "auto" | "cpu" | "cuda"."""
 
     optimizer: Literal["adagrad", "adam"] = "adagrad"
     lr: float = 1e-3
@@ -275,7 +275,8 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
     or image size than the checkpoint's raises :class:`VOInputError`). ``init``: start a new
     run from the weights of this checkpoint (fine-tuning with a fresh optimiser and schedule;
     the checkpoint's model and preprocessing configs, mean RGB and output standardisation are
-    kept, since its weights expect them).
+    kept, since its weights expect them); with ``resume`` it is ignored (the run continues
+    from its own ``last.pt``, which already started from those weights).
     """
     import json  # noqa: PLC0415
 
