@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/estimator_vs_crlb.py [--draws 120] [--quick]
 
 1. Accuracy: Monte Carlo RMSE of the ToA and AoA (zenith, azimuth at the BS) of the full
-   signal-model chain (:func:`isac_sim.radio.signal.model.estimate_links`: synthesis with
+   signal-model chain (:func:`isac_sim.radio.signal.estimate.estimate_links`: synthesis with
    AWGN, DFT beam sweep, delay extraction, 2-D ML angles, re-beamformed delay refinement) on
    single-path LOS links, against sqrt(CRLB) at the same SNR, for two carriers:
 
@@ -45,7 +45,7 @@ from isac_sim.radio import crlb  # noqa: E402
 from isac_sim.radio.signal.beams import angles_to_k  # noqa: E402
 from isac_sim.radio.signal.delay import cfar_threshold  # noqa: E402
 from isac_sim.radio.signal.grid import PilotGrid  # noqa: E402
-from isac_sim.radio.signal.model import estimate_links  # noqa: E402
+from isac_sim.radio.signal.estimate import estimate_links  # noqa: E402
 from isac_sim.radio.signal.synth import element_yz, synthesize  # noqa: E402
 from isac_sim.scenario import ArrayConfig, SignalConfig  # noqa: E402
 

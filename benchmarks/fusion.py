@@ -11,8 +11,8 @@ breakdown of ``make demo``.
    "Epochs" are radio epochs; each also carries one or more VO prediction steps.
 2. ``make demo`` end to end: ``isac-sim run SCENARIO`` in a child process (``--cold``: with
    an empty cache, so the trace, the frames and the VO are all computed), its
-   ``timings.json`` printed stage by stage (world, trajectory, camera preview, trace, radio,
-   VO = render + estimate, fusion, smoother, write).
+   ``timings.json`` printed stage by stage (world, trajectory, trace, radio, render, VO
+   (with its estimate), fusion, smoother, write).
 
 Prints the figures and writes ``benchmarks/results/fusion.json``.
 """
@@ -27,44 +27,36 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from fusion import VOIncrements, rts_smooth  # noqa: E402
+from isac_sim.geometry import se3_inv  # noqa: E402
+from isac_sim.metrics import compare  # noqa: E402
+from isac_sim.pipeline import build_context  # noqa: E402
+from isac_sim.pipeline.fusion import fusion_stage  # noqa: E402
+from isac_sim.pipeline.radio import radio_stage  # noqa: E402
+from isac_sim.pipeline.vo import VOStageResult, chain_body  # noqa: E402
+from isac_sim.scenario import load_scenario  # noqa: E402
+
 
 def _inputs(scenario: str, cache: Path):
-    from isac_sim.radio.locate import locate
-    from isac_sim.radio.measure import measure
-    from isac_sim.radio.trace import trace
-    from isac_sim.run import _known_height, stage_rng
-    from isac_sim.scenario import load_scenario
-    from isac_sim.trajectory import make_trajectory
-    from isac_sim.world import build_world
-
+    """The default run's context and radio stage (trace cached), as ``isac-sim run`` makes them."""
     scn = load_scenario(scenario)
-    world = build_world(scn.scene, seed=scn.scene.seed if getattr(scn.scene, "seed", None)
-                        is not None else scn.seed, cache_dir=cache)
-    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-    ue = gt.resample(scn.radio.rate_hz)
-    table, _ = trace(world, scn.radio, ue, cache_dir=cache, progress=False)
-    meas = measure(table, scn.radio, stage_rng(scn.seed, "radio"))
-    known_z = _known_height(scn, world, gt)
+    ctx = build_context(scn, cache_dir=cache, progress=False, log=lambda *a, **k: None)
     t0 = time.perf_counter()
-    fixes = locate(meas, use=("toa", "aoa"), solve_height=False, known_z=known_z, robust=True,
-                   gate_chi2=0.99, max_iterations=20)
-    t_locate = time.perf_counter() - t0
-    return scn, gt, meas, fixes, known_z, t_locate
+    radio = radio_stage(ctx)
+    return ctx, radio, time.perf_counter() - t0 - ctx.timings["trace_s"]
 
 
-def _synthetic_vo(gt, rng):
-    from scipy.spatial.transform import Rotation
-
-    from fusion import VOIncrements
-    from fusion.vofile import se3_inv
-
+def _synthetic_vo(gt, rng) -> VOStageResult:
+    """VO at 10 Hz with 2 % translation and 0.002 rad rotation noise, covariance to match."""
     cam = gt.resample(10.0)
     T = cam.T_world_body
     Tr = se3_inv(T[:-1]) @ T[1:]
@@ -78,32 +70,32 @@ def _synthetic_vo(gt, rng):
     sd_t = np.maximum(0.02 * np.abs(Tr[:, :3, 3]), 0.005)
     cov[:, [0, 1, 2], [0, 1, 2]] = sd_t ** 2
     cov[:, [3, 4, 5], [3, 4, 5]] = 0.002 ** 2
-    return VOIncrements(cam.t_s, out, cov, np.ones(n, bool))
+    inc = VOIncrements(cam.t_s, out, cov, np.ones(n, bool))
+    return VOStageResult(inc, chain_body(inc, T[0]), {"method": "synthetic"})
 
 
 def filter_throughput(scenario: str, repeat: int) -> dict:
-    from isac_sim.fuse import fuse
-    from isac_sim.metrics import compare
-
     cache = ROOT / ".cache" / "bench"
-    scn, gt, meas, fixes, known_z, t_locate = _inputs(scenario, cache)
-    vo = _synthetic_vo(gt, np.random.default_rng(0))
+    ctx, radio, t_radio = _inputs(scenario, cache)
+    meas = radio.meas
+    vo = _synthetic_vo(ctx.gt, np.random.default_rng(0))
     out = {"radio_epochs": int(meas.num_epochs), "base_stations": int(meas.num_bs),
-           "vo_steps": len(vo), "radio_only_locate_s": t_locate,
-           "radio_only_epochs_per_s": meas.num_epochs / t_locate}
+           "vo_steps": len(vo.increments.T_rel), "radio_only_s": t_radio,
+           "radio_only_epochs_per_s": meas.num_epochs / t_radio}
     for mode in ("tight", "loose"):
+        scn = ctx.scenario
         cfg = scn.fusion.model_copy(update={"mode": mode, "smoother": "none"})
+        run = replace(ctx, scenario=scn.model_copy(update={"fusion": cfg}), timings={})
         walls = []
         for _ in range(repeat):
             t0 = time.perf_counter()
-            res = fuse(meas, fixes, vo, gt, cfg, np.random.default_rng(1), known_z=known_z)
+            res = fusion_stage(run, radio, vo)
             walls.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        from fusion import rts_smooth
         rts_smooth(res.result)
         t_rts = time.perf_counter() - t0
         w = float(np.min(walls))
-        m = compare(gt, res.fused)
+        m = compare(ctx.gt, res.fused)
         out[mode] = dict(wall_s=w, epochs_per_s=meas.num_epochs / w,
                          filter_steps=int(len(res.result.t_s)),
                          steps_per_s=len(res.result.t_s) / w,
@@ -151,7 +143,7 @@ def main() -> int:
         print(f"  {mode:5s}: {m['wall_s']:.3f} s, {m['epochs_per_s']:.0f} radio epochs/s, "
               f"{m['steps_per_s']:.0f} filter steps/s, {m['updates_per_s']:.0f} gated updates/s; "
               f"RTS {m['rts_s']:.3f} s; p90 {m['p90_m']:.2f} m")
-    print(f"  radio-only least squares (locate): {f['radio_only_locate_s']:.3f} s, "
+    print(f"  radio-only (measure, locate, PEB): {f['radio_only_s']:.3f} s, "
           f"{f['radio_only_epochs_per_s']:.0f} epochs/s; tight/loose cost "
           f"{f['tight_over_loose_cost']:.2f}x")
     if not a.no_demo:

@@ -30,23 +30,22 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _child(scenario: str, mode: str, loop_epochs: int) -> dict:
     sys.path.insert(0, str(ROOT))
+    from isac_sim.pipeline import build_context
+    from isac_sim.pipeline.radio import radio_materials
     from isac_sim.radio.trace import trace
-    from isac_sim.run import stage_rng
     from isac_sim.scenario import load_scenario
-    from isac_sim.trajectory import make_trajectory
-    from isac_sim.world import build_world
 
     over = ["radio.max_receivers_per_call=1"] if mode == "loop" else []
     scn = load_scenario(scenario, over)
-    cache = ROOT / ".cache" / "bench"
-    world = build_world(scn.scene, seed=scn.scene.seed if scn.scene.seed is not None
-                        else scn.seed, cache_dir=cache)
-    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-    ue = gt.resample(scn.radio.rate_hz)
+    ctx = build_context(scn, cache_dir=ROOT / ".cache" / "bench", progress=False,
+                        log=lambda *a, **k: None)
+    world, ue = ctx.world, ctx.ue
+    materials = radio_materials(world, scn.radio)
     if mode == "loop":
         ue = type(ue)(ue.t_s[:loop_epochs], ue.T_world_body[:loop_epochs])
     t0 = time.perf_counter()
-    table, stats = trace(world, scn.radio, ue, cache_dir=None, progress=False)
+    table, stats = trace(world, scn.radio, ue, cache_dir=None, materials=materials,
+                         progress=False)
     dt = time.perf_counter() - t0
     links = len(ue) * len(scn.radio.base_stations)
     return dict(mode=mode, epochs=len(ue), base_stations=len(scn.radio.base_stations),

@@ -43,23 +43,19 @@ def _scenario(**camera):
 
 def one(config: dict) -> dict:
     """Render one configuration; return its timings and peak memory (run in a subprocess)."""
-    from isac_sim.camera import render_scenario
     from isac_sim.camera.render import camera_trajectory
-    from isac_sim.run import stage_rng
-    from isac_sim.trajectory import make_trajectory
-    from isac_sim.world import build_world
+    from isac_sim.pipeline import build_context
+    from isac_sim.pipeline.camera import render_scenario
 
     cam = dict(config["camera"])
     scn = _scenario(**cam)
     cache = Path(tempfile.mkdtemp(prefix="render-bench-"))
-    world = build_world(scn.scene, seed=scn.seed, cache_dir=cache)
-    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-    n_all = len(camera_trajectory(gt, scn.camera)[0])
+    ctx = build_context(scn, cache_dir=cache, progress=False, log=lambda *a, **k: None)
+    n_all = len(camera_trajectory(ctx.gt, scn.camera)[0])
     frames = None if config["frames"] is None else np.arange(min(config["frames"], n_all))
     t0 = time.perf_counter()
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
-    seq = render_scenario(scn, cache_dir=cache, world=world, gt=gt, frames=frames,
-                          progress=False)
+    seq = render_scenario(scn, ctx=ctx, frames=frames, progress=False)
     wall = time.perf_counter() - t0
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
@@ -78,15 +74,13 @@ def noise_vs_naive(n_frames: int) -> dict:
     """Return ms/frame and pixel noise of our direct renderer vs sunsky-lit Mitsuba direct."""
     from isac_sim.camera.render import (FrameRenderer, camera_trajectory, resolve_lighting,
                                         to_srgb8)
-    from isac_sim.run import stage_rng
-    from isac_sim.trajectory import make_trajectory
-    from isac_sim.world import build_world
+    from isac_sim.pipeline import build_context
 
     scn = _scenario()
-    cache = Path(tempfile.mkdtemp(prefix="render-bench-"))
-    world = build_world(scn.scene, seed=scn.seed, cache_dir=cache)
-    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-    _, T = camera_trajectory(gt, scn.camera)
+    ctx = build_context(scn, cache_dir=Path(tempfile.mkdtemp(prefix="render-bench-")),
+                        progress=False, log=lambda *a, **k: None)
+    world = ctx.world
+    _, T = camera_trajectory(ctx.gt, scn.camera)
     T = T[np.linspace(0, len(T) - 1, n_frames).astype(int)]
     r = FrameRenderer(world, scn.camera, texture_seed=7,
                       lighting=resolve_lighting(scn.camera.lighting))
@@ -112,11 +106,11 @@ def noise_vs_naive(n_frames: int) -> dict:
 
     measure(lambda Tk, s: r.render_linear(Tk, seed=s), "ours_direct_spp4")
     # the naive way: the same scene lit by the sunsky environment, Mitsuba's direct integrator
-    from isac_sim.camera.render import _sky  # noqa: PLC0415
+    from isac_sim.camera.lighting import sunsky_emitter
     from isac_sim.camera.visual import scene_shapes  # noqa: PLC0415
 
     d = {"type": "scene", **scene_shapes(mi, world, r.assignment, seed=7),
-         "sky": _sky(r.lighting), "cam_left": r._sensor(4)}
+         "sky": sunsky_emitter(r.lighting), "cam_left": r._sensor(4)}
     naive = mi.load_dict(d)
     params = mi.traverse(naive)
     integ = mi.load_dict({"type": "direct"})

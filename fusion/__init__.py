@@ -9,12 +9,15 @@ smoother over the stored history, NEES/NIS consistency figures, and readers that
 TUM trajectory file into body-frame VO increments.
 
 Modules: :mod:`~fusion.state` (state layout), :mod:`~fusion.models` (measurement models),
-:mod:`~fusion.motion` (prediction), :mod:`~fusion.ekf` (filter and timeline),
-:mod:`~fusion.gating`, :mod:`~fusion.smoother`, :mod:`~fusion.consistency`, :mod:`~fusion.vofile`.
+:mod:`~fusion.motion` (prediction), :mod:`~fusion.timeline` (measurements, VO frames and output
+times merged into steps), :mod:`~fusion.update` (the filter state and its gated Joseph update),
+:mod:`~fusion.recovery` (lost-track recovery), :mod:`~fusion.ekf` (``run_filter``, the
+composition, and its :class:`FilterConfig`), :mod:`~fusion.gating`, :mod:`~fusion.smoother`,
+:mod:`~fusion.consistency`, :mod:`~fusion.vofile`.
 """
 
 from .consistency import chi2_bounds, consistency_summary, nees
-from .ekf import FilterResult, FusionEKF, Measurement, run_filter
+from .ekf import FilterConfig, FilterResult, run_filter
 from .errors import (FusionInputError, InconsistentRatesError, NoOverlapError,
                      NotPositiveDefiniteError, TrajectoryFileError, UnknownMeasurementError)
 from .gating import GateConfig, GateRecord, nlos_rejection_scores
@@ -22,12 +25,14 @@ from .models import AoA, AoD, MeasurementModel, PositionFix, TDoA, ToA, VOIncrem
 from .motion import ProcessNoise, VOIncrements, predict_cv, predict_vo
 from .smoother import rts_arrays, rts_smooth
 from .state import StateLayout, state_residual, wrap_angle
+from .timeline import Measurement
+from .update import FusionEKF
 from .vofile import (camera_to_body, configured_covariance, overlap, poses_to_increments,
                      read_kitti_poses, read_tum_poses, read_vo_file)
 
 __all__ = [
-    "AoA", "AoD", "FilterResult", "FusionEKF", "FusionInputError", "GateConfig", "GateRecord",
-    "InconsistentRatesError", "Measurement", "MeasurementModel", "NoOverlapError",
+    "AoA", "AoD", "FilterConfig", "FilterResult", "FusionEKF", "FusionInputError", "GateConfig",
+    "GateRecord", "InconsistentRatesError", "Measurement", "MeasurementModel", "NoOverlapError",
     "NotPositiveDefiniteError", "PositionFix", "ProcessNoise", "StateLayout", "TDoA", "ToA",
     "TrajectoryFileError", "UnknownMeasurementError", "VOIncrement", "VOIncrements",
     "camera_to_body", "chi2_bounds", "configured_covariance", "consistency_summary",

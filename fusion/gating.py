@@ -79,8 +79,9 @@ class GateConfig:
 @dataclass(frozen=True)
 class GateRecord:
     """One gate decision: time [s], source, measurement type, NIS, its dof and threshold,
-    whether the update was made, the Huber weight it was made with, and whether it was gated
-    after a recovery inflation of the covariance."""
+    whether the update was made, the Huber weight it was made with, whether it was gated
+    after a recovery action, and the ``id`` of the :class:`~fusion.timeline.Measurement` it
+    was made on (None when the caller gave none)."""
 
     t_s: float
     source: Any
@@ -91,6 +92,7 @@ class GateRecord:
     accepted: bool
     weight: float
     forced: bool = False
+    measurement_id: Any = None
 
     def as_dict(self) -> dict:
         return asdict(self)

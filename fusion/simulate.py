@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .ekf import Measurement
+from .timeline import Measurement
 from .models import AoA, AoD, TDoA, ToA
 from .motion import VOIncrements
 from .state import StateLayout, rot_z, wrap_angle

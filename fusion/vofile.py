@@ -1,4 +1,4 @@
-"""External VO/SLAM trajectories: minimal KITTI/TUM readers, and poses -> body-frame increments.
+"""External VO/SLAM trajectories: KITTI/TUM files on the simulation clock, and poses -> body-frame increments.
 
 A user's VO (or SLAM) output comes as a trajectory file:
 
@@ -6,99 +6,44 @@ A user's VO (or SLAM) output comes as a trajectory file:
   (frame ``k`` is at ``t0_s + k / rate_hz``);
 - **TUM**: ``t x y z qx qy qz qw`` a line (time [s], position, unit quaternion scalar last).
 
-Lines that are blank or start with ``#`` are skipped. ``x`` is the frame the file's poses are of:
-the body, or a camera (KITTI's own poses are of the left camera, OpenCV axes), in which case the
-increments are carried into the body frame with ``T_body_cam``. The readers are deliberately
-small: the simulator has complete ones; this library must not import it.
+``x`` is the frame the file's poses are of: the body, or a camera (KITTI's own poses are of the
+left camera, OpenCV axes), in which case the increments are carried into the body frame with
+``T_body_cam``. Files are read by :mod:`isac_sim.geometry.trajfile`, with its validation rules
+(the same as ``isac-sim eval-traj`` and the ``vo`` library apply); a bad file raises
+:class:`~fusion.errors.TrajectoryFileError` with ``field = "file:line"``.
 """
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from isac_sim.geometry import trajfile
+from isac_sim.geometry.lie import adjoint, se3_inv, skew
+
 from .errors import InconsistentRatesError, NoOverlapError, TrajectoryFileError
 from .motion import VOIncrements
 
-_KITTI_COLS, _TUM_COLS = 12, 8
-
-
-def _rows(path: str | os.PathLike) -> list[tuple[int, list[float]]]:
-    p = Path(path)
-    if not p.is_file():
-        raise TrajectoryFileError(f"{p}: no such file", "check the VO file path")
-    out = []
-    for n, line in enumerate(p.read_text(encoding="utf-8-sig").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        try:
-            out.append((n, [float(v) for v in s.replace(",", " ").split()]))
-        except ValueError:
-            raise TrajectoryFileError(f"{p} line {n}: not numbers",
-                                      "write KITTI (12 numbers) or TUM (t x y z qx qy qz qw) lines"
-                                      ) from None
-    if not out:
-        raise TrajectoryFileError(f"{p}: no poses", "write one pose a line")
-    return out
+_file_error = TrajectoryFileError.at
 
 
 def detect_format(path: str | os.PathLike) -> Literal["kitti", "tum"]:
     """Return ``"kitti"`` or ``"tum"`` from the number of columns of the file's first pose."""
-    n = len(_rows(path)[0][1])
-    if n == _KITTI_COLS:
-        return "kitti"
-    if n == _TUM_COLS:
-        return "tum"
-    raise TrajectoryFileError(f"{path}: {n} numbers on the first pose line",
-                              "write 12 (KITTI) or 8 (TUM) numbers a line")
-
-
-def _check_cols(path, rows, k):
-    for n, r in rows:
-        if len(r) != k:
-            raise TrajectoryFileError(f"{path} line {n}: {len(r)} numbers, want {k}",
-                                      "give every line the same format")
-        if not np.all(np.isfinite(r)):
-            raise TrajectoryFileError(f"{path} line {n}: nan or inf", "give finite numbers")
+    return trajfile.detect_format(path, error=_file_error)
 
 
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
-    """Return the poses ``(N, 4, 4)`` of a KITTI file, rotations projected onto SO(3)."""
-    rows = _rows(path)
-    _check_cols(path, rows, _KITTI_COLS)
-    M = np.array([r for _, r in rows]).reshape(-1, 3, 4)
-    T = np.zeros((len(M), 4, 4))
-    T[:, :3, :] = M
-    T[:, 3, 3] = 1.0
-    U, _, Vt = np.linalg.svd(M[:, :, :3])
-    T[:, :3, :3] = U @ Vt   # nearest rotation (files print ~6 digits)
-    if np.any(np.linalg.det(T[:, :3, :3]) < 0) or np.abs(T[:, :3, :3] - M[:, :, :3]).max() > 1e-3:
-        raise TrajectoryFileError(f"{path}: a 3x3 block is not a rotation",
-                                  "write r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz")
-    return T
+    """Return the poses ``(N, 4, 4)`` of a KITTI file (rules: :mod:`isac_sim.geometry.trajfile`)."""
+    return trajfile.read_kitti_poses_file(path, error=_file_error)
 
 
 def read_tum_poses(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Return times ``(N,)`` [s] and poses ``(N, 4, 4)`` of a TUM file."""
-    rows = _rows(path)
-    _check_cols(path, rows, _TUM_COLS)
-    a = np.array([r for _, r in rows])
-    q = a[:, 4:8]
-    nq = np.linalg.norm(q, axis=1)
-    if np.any(np.abs(nq - 1.0) > 1e-3):
-        n = rows[int(np.argmax(np.abs(nq - 1.0)))][0]
-        raise TrajectoryFileError(f"{path} line {n}: quaternion norm {nq.max():.4g} is not 1",
-                                  "write unit quaternions qx qy qz qw (scalar last)")
-    T = np.zeros((len(a), 4, 4))
-    T[:, :3, :3] = Rotation.from_quat(q / nq[:, None]).as_matrix()
-    T[:, :3, 3] = a[:, 1:4]
-    T[:, 3, 3] = 1.0
-    return a[:, 0], T
+    tr = trajfile.read_tum_trajectory_file(path, error=_file_error)
+    return tr.t_s, tr.T_world_body
 
 
 def read_vo_file(path: str | os.PathLike, *, format: Literal["auto", "kitti", "tum"] = "auto",
@@ -108,30 +53,29 @@ def read_vo_file(path: str | os.PathLike, *, format: Literal["auto", "kitti", "t
 
     KITTI frames are put at ``t0_s + k / rate_hz`` (``rate_hz`` required); TUM stamps are shifted
     by ``time_offset_s`` (file time + offset = simulation time), and, when ``rate_hz`` is given,
-    must agree with it (median step within 5 %).
+    must agree with it (median step within 5 %). Raises :class:`TrajectoryFileError` for a file
+    the reader rejects, :class:`InconsistentRatesError` for the rate.
     """
-    fmt = detect_format(path) if format == "auto" else format
+    fmt, t, T = trajfile.read_poses(path, format=format, error=_file_error)
     if fmt == "kitti":
         if rate_hz is None or not rate_hz > 0:
-            raise InconsistentRatesError(f"{path}: a KITTI file has no time stamps",
-                                         "give the VO frame rate (rate_hz)")
-        T = read_kitti_poses(path)
+            raise InconsistentRatesError("a KITTI file has no time stamps",
+                                         "give the VO frame rate (rate_hz)", field=str(path))
         t = t0_s + time_offset_s + np.arange(len(T)) / rate_hz
-    elif fmt == "tum":
-        t, T = read_tum_poses(path)
+    else:
         t = t + time_offset_s
-        if len(t) > 1 and np.any(np.diff(t) <= 0):
+        if len(t) > 1 and np.any(np.diff(t) <= 0):   # a huge offset can merge close stamps
             k = int(np.flatnonzero(np.diff(t) <= 0)[0])
-            raise InconsistentRatesError(f"{path}: time stamps do not increase at pose {k + 1}",
-                                         "sort the poses by time and drop duplicates")
+            raise InconsistentRatesError(f"time stamps do not increase at pose {k + 1}",
+                                         "sort the poses by time and drop duplicates",
+                                         field=str(path))
         if rate_hz is not None and len(t) > 2:
             step = float(np.median(np.diff(t)))
             if abs(step * rate_hz - 1.0) > 0.05:
                 raise InconsistentRatesError(
-                    f"{path}: time stamps step {step:.4g} s, but the rate is {rate_hz:g} Hz",
-                    "set the VO rate to that of the file, or leave it unset for TUM files")
-    else:
-        raise TrajectoryFileError(f"{path}: unknown format {format!r}", "use kitti, tum or auto")
+                    f"time stamps step {step:.4g} s, but the rate is {rate_hz:g} Hz",
+                    "set the VO rate to that of the file, or leave it unset for TUM files",
+                    field=str(path))
     return t, T
 
 
@@ -146,32 +90,6 @@ def overlap(t_s: np.ndarray, T: np.ndarray, t_start_s: float, t_end_s: float,
             f"[{t_start_s:.6g}, {t_end_s:.6g}] s in {int(keep.sum())} frame(s)",
             "shift them with the VO time offset (file time + offset = simulation time)")
     return t_s[keep], T[keep]
-
-
-def se3_inv(T: np.ndarray) -> np.ndarray:
-    """Return the inverses of rigid transforms ``(*, 4, 4)``."""
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    out = np.zeros_like(T)
-    out[..., :3, :3] = np.swapaxes(R, -1, -2)
-    out[..., :3, 3] = -np.einsum("...ji,...j->...i", R, t)
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """Return the SE(3) adjoint (6, 6) of ``T`` for twists ordered (translation, rotation):
-    ``[[R, [t]x R], [0, R]]``."""
-    R, t = T[:3, :3], T[:3, 3]
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[:3, 3:] = skew(t) @ R
-    A[3:, 3:] = R
-    return A
 
 
 def camera_to_body(T_rel_cam: np.ndarray, cov_cam: np.ndarray, T_body_cam: np.ndarray
@@ -224,3 +142,8 @@ def poses_to_increments(t_s: np.ndarray, T_world_x: np.ndarray, *,
     if T_body_x is not None:
         T_rel, C = camera_to_body(T_rel, C, T_body_x)
     return VOIncrements(t_s, T_rel, C, np.ones(len(T_rel), bool))
+
+
+__all__ = ["adjoint", "camera_to_body", "configured_covariance", "detect_format", "overlap",
+           "poses_to_increments", "read_kitti_poses", "read_tum_poses", "read_vo_file", "se3_inv",
+           "skew"]

@@ -9,7 +9,13 @@ import argparse
 import json
 import sys
 
-from .errors import EnvironmentProblem, InputError
+from .cache_cli import register as register_cache
+from .geometry import EnvironmentProblem, InputError
+from .render_cli import register as register_render
+from .sweep.cli import register as register_sweep
+from .vo_cli import register as register_vo
+from .metrics import eval_traj, format_metrics_table
+from .scenario import load_scenario
 
 
 class _Parser(argparse.ArgumentParser):
@@ -18,8 +24,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_validate(args) -> int:
-    from .scenario import load_scenario  # noqa: PLC0415
-
     scn = load_scenario(args.scenario, args.set)
     print(f"{args.scenario}: ok ({scn.name}, seed {scn.seed}, {len(scn.radio.base_stations)} "
           f"base stations, {scn.radio.frequency_hz / 1e9:g} GHz)")
@@ -27,8 +31,7 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .run import run_scenario  # noqa: PLC0415
-    from .scenario import load_scenario  # noqa: PLC0415
+    from .pipeline import run_scenario  # deferred: Sionna, Mitsuba, torch (validate starts fast)
 
     scn = load_scenario(args.scenario, args.set)
     res = run_scenario(scn, out=args.out, progress=not args.quiet,
@@ -45,8 +48,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_peb_map(args) -> int:
-    from .pebmap import peb_map  # noqa: PLC0415
-    from .scenario import load_scenario  # noqa: PLC0415
+    from .pipeline.pebmap import peb_map  # deferred: Sionna, Mitsuba (validate starts fast)
 
     scn = load_scenario(args.scenario, args.set)
     peb_map(scn, out=args.out, spacing_m=args.spacing_m, height_m=args.height_m,
@@ -55,8 +57,6 @@ def _cmd_peb_map(args) -> int:
 
 
 def _cmd_eval_traj(args) -> int:
-    from .metrics import eval_traj, format_metrics_table  # noqa: PLC0415
-
     m = eval_traj(args.gt, args.est, align=args.align, rate_hz=args.rate_hz)
     if args.json:
         print(json.dumps(m, indent=2, sort_keys=True))
@@ -101,17 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     pm.add_argument("--quiet", action="store_true")
     pm.set_defaults(fn=_cmd_peb_map)
 
-    from .camera.cli import register as _register_render  # noqa: PLC0415
-
-    _register_render(sub)  # isac-sim render
-
-    from .vo_cli import register as _register_vo  # noqa: PLC0415
-
-    _register_vo(sub)  # isac-sim vo dataset | train | eval
-
-    from .sweep.cli import register as _register_sweep  # noqa: PLC0415
-
-    _register_sweep(sub)  # isac-sim sweep | report
+    register_render(sub)  # isac-sim render
+    register_vo(sub)      # isac-sim vo dataset | train | eval
+    register_sweep(sub)   # isac-sim sweep | report
+    register_cache(sub)   # isac-sim cache info | clean
     return p
 
 

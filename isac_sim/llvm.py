@@ -18,7 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .errors import EnvironmentProblem
+from .geometry import EnvironmentProblem
 
 MIN_LLVM_MAJOR = 16
 RADIO_VARIANT = "llvm_ad_mono_polarized"

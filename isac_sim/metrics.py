@@ -1,6 +1,6 @@
 """Trajectory metrics: alignment, absolute position errors and KITTI relative errors.
 
-Pure numerics on :class:`~isac_sim.poses.Trajectory` objects, except :func:`eval_traj`, the
+Pure numerics on :class:`~isac_sim.geometry.Trajectory` objects, except :func:`eval_traj`, the
 library function behind ``isac-sim eval-traj``, which reads the two files first.
 
 - ATE and percentiles are over the epochs where the estimate is valid, ground truth being
@@ -18,8 +18,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from isac_sim.errors import InputError
-from isac_sim.poses import Trajectory
+from .geometry import InputError, Trajectory, detect_format, read_trajectory
 # the KITTI devkit metric and Umeyama alignment live in vo (standalone); re-exported here
 from vo.kitti_metrics import (KITTI_LENGTHS_M, KittiErrors, kitti_errors,  # noqa: F401
                               trajectory_distances, umeyama_alignment)
@@ -201,13 +200,11 @@ def eval_traj(gt_path: str | os.PathLike, est_path: str | os.PathLike, *,
     A TUM estimate holds only the epochs it has, so its availability reads 1. Raises
     :class:`InputError` naming the file for unreadable input or a clock mismatch.
     """
-    from isac_sim import trajio  # I/O lives there; metrics stays importable without it
-
-    gfmt = trajio.detect_format(gt_path) if gt_format == "auto" else gt_format
-    gt = trajio.read_trajectory(gt_path, format=gfmt, rate_hz=rate_hz)
-    efmt = trajio.detect_format(est_path) if est_format == "auto" else est_format
+    gfmt = detect_format(gt_path) if gt_format == "auto" else gt_format
+    gt = read_trajectory(gt_path, format=gfmt, rate_hz=rate_hz)
+    efmt = detect_format(est_path) if est_format == "auto" else est_format
     t0 = float(gt.t_s[0]) if (gfmt == "tum" and efmt == "kitti") else 0.0
-    est = trajio.read_trajectory(est_path, format=efmt, rate_hz=rate_hz, t0_s=t0)
+    est = read_trajectory(est_path, format=efmt, rate_hz=rate_hz, t0_s=t0)
     try:
         return compare(gt, est, align=align)
     except InputError as e:

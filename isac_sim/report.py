@@ -6,16 +6,20 @@ from pathlib import Path
 
 import numpy as np
 
+from .camera.preview import write_preview
+from .metrics import METRIC_KEYS, format_metrics_table
+
 COLORS = {"radio": "tab:red", "vo": "tab:blue", "fused": "tab:green", "smoothed": "tab:olive"}
 #: Percentiles 3GPP positioning studies report (TR 38.855 / 38.857: 50, 67, 80, 90 %, and 95 %).
 PERCENTILES_3GPP = (50.0, 67.0, 80.0, 90.0, 95.0)
 
 
-def _plt():
-    import matplotlib  # noqa: PLC0415
+def plot_backend():
+    """Return ``matplotlib.pyplot`` on the non-interactive Agg backend (imported on first use)."""
+    import matplotlib  # deferred: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # deferred: matplotlib
 
     return plt
 
@@ -42,8 +46,8 @@ def set_plan_axes(ax, world) -> None:
 
 def plot_map(path: Path, *, world, gt, estimates: dict, meas=None) -> None:
     """City plan with buildings, base stations, ground truth and estimates."""
-    plt = _plt()
-    from matplotlib.patches import Polygon  # noqa: PLC0415
+    plt = plot_backend()
+    from matplotlib.patches import Polygon  # deferred: matplotlib
 
     fig, ax = plt.subplots(figsize=(9, 7))
     for poly in world.plan_polygons():
@@ -64,7 +68,7 @@ def plot_map(path: Path, *, world, gt, estimates: dict, meas=None) -> None:
 
 
 def plot_error_cdf(path: Path, errors: dict[str, np.ndarray], peb: np.ndarray | None = None):
-    plt = _plt()
+    plt = plot_backend()
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, e in errors.items():
         e = np.sort(e[np.isfinite(e)])
@@ -108,7 +112,7 @@ def plot_error_time(path: Path, t_s, errors: dict[str, np.ndarray], peb=None, lo
                     *, times: dict[str, np.ndarray] | None = None, nlos=None, outage=None):
     """Errors vs time; ``times`` per estimator (default ``t_s``); ``nlos``/``outage`` ``(E,)``
     bool over ``t_s`` shade the epochs without any LOS link / without a radio fix."""
-    plt = _plt()
+    plt = plot_backend()
     fig, ax = plt.subplots(figsize=(8, 4))
     if outage is not None:
         for k, (a, b) in enumerate(_spans(t_s, outage)):
@@ -136,23 +140,17 @@ def plot_error_time(path: Path, t_s, errors: dict[str, np.ndarray], peb=None, lo
     plt.close(fig)
 
 
-def plot_consistency(path: Path, fz, gt) -> None:
-    """NEES of the fused position over time with its 95 % chi-square band, and the NIS
-    histogram of the radio updates accepted inside the gate against the chi-square densities."""
-    from scipy.stats import chi2  # noqa: PLC0415
+def plot_consistency(path: Path, nees_t_s: np.ndarray, nees_pos: np.ndarray,
+                     gate_log) -> None:
+    """NEES of the fused position over time (``nees_pos`` at ``nees_t_s``) with its 95 %
+    chi-square band, and the NIS histogram of the radio updates accepted inside the gate
+    (``gate_log`` rows) against the chi-square densities."""
+    from scipy.stats import chi2  # deferred: scipy.stats (slow import)
 
-    from fusion import nees  # noqa: PLC0415
-
-    plt = _plt()
-    res = fz.output.result
-    tr = fz.output.fused
-    v = tr.valid
-    i = res.at(tr.t_s[v])
-    xt = res.x[i].copy()
-    xt[:, 0:3] = gt.interpolate(tr.t_s[v]).pos_m
-    n3 = nees(xt, res.x[i], res.P[i], idx=[0, 1, 2])
+    plt = plot_backend()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
-    a1.semilogy(tr.t_s[v], n3, ".", ms=2.5, color=COLORS["fused"], label="NEES (position, 3 dof)")
+    a1.semilogy(nees_t_s, nees_pos, ".", ms=2.5, color=COLORS["fused"],
+                label="NEES (position, 3 dof)")
     lo, hi = chi2.ppf([0.025, 0.975], 3)
     a1.axhspan(lo, hi, color="tab:green", alpha=0.12, label="95 % chi-square(3) band")
     a1.axhline(3.0, color="k", lw=0.7, ls="--", label="expected (3)")
@@ -160,7 +158,7 @@ def plot_consistency(path: Path, fz, gt) -> None:
     a1.set_ylabel("NEES")
     a1.legend(fontsize=7, loc="upper left")
     a1.grid(True, which="both", alpha=0.3)
-    g = fz.gate_log
+    g = gate_log
     for dof, col in ((1, "tab:red"), (2, "tab:blue"), (3, "tab:purple")):
         part = g[(g["dof"] == dof) & g["accepted"] & (g["nis"] <= g["threshold"])
                  & (g["bs"] != "height")]["nis"].to_numpy()
@@ -179,7 +177,7 @@ def plot_consistency(path: Path, fz, gt) -> None:
     plt.close(fig)
 
 
-def _fusion_lines(metrics: dict, fz) -> list[str]:
+def _fusion_lines(metrics: dict, *, plots: bool) -> list[str]:
     """The report's fusion section: the three-way comparison in words, gate scores, NEES/NIS."""
     f, r, vo = metrics.get("fused"), metrics.get("radio"), metrics.get("vo")
     lines = ["## Fused vs VO-only vs radio-only", ""]
@@ -201,9 +199,10 @@ def _fusion_lines(metrics: dict, fz) -> list[str]:
               cmp("ate_rmse_m", r, "radio-only"), cmp("ate_rmse_m", vo, "VO-only (metric)"), ""]
     ok = all(f.get("p90_m") is not None and (m or {}).get("p90_m") is not None
              and f["p90_m"] < m["p90_m"] for m in (r, vo))
-    lines.append(f"Acceptance (fused p90 below both VO-only and radio-only p90): "
-                 f"**{'met' if ok else 'NOT met'}**.")
-    if not ok:
+    if ok:
+        lines.append("The fused estimate has a lower p90 than either sensor alone.")
+    else:
+        lines.append("**The fused estimate does not have a lower p90 than both sensors alone.**")
         lines += ["", "Where the fused error is large, the error-vs-time plot shows whether it "
                   "falls in NLOS-only spans (shaded orange: no base station in LOS, the filter "
                   "runs on VO alone) or radio outages (grey), and the NEES plot whether the "
@@ -252,15 +251,13 @@ def _fusion_lines(metrics: dict, fz) -> list[str]:
                      (f": the VO claims ~{r6:.0f}x less variance than its errors have, so the "
                       "filter trusts VO too much between radio updates (`vo.cov_scale` "
                       "calibrates it)" if r6 > 2 else ""))
-    lines += ["", "![consistency](plots/consistency.png)", ""]
+    lines += ["", "![consistency](plots/consistency.png)" if plots else "", ""]
     return lines
 
 
 def _table_blocks(metrics: dict) -> dict:
     """The estimator blocks of ``metrics`` for the main table: the fusion stage's blocks keep
     only the common keys (their extras have their own section), ``gating`` is left out."""
-    from .metrics import METRIC_KEYS  # noqa: PLC0415
-
     out = {}
     for name, m in metrics.items():
         if name in ("gating", "conditions") or not isinstance(m, dict):
@@ -275,33 +272,29 @@ def _num(v, pct=False) -> str:
     return f"{100 * v:.0f} %" if pct else f"{v:.2f}"
 
 
-def write_report(d: Path, *, scn, world, gt, estimates, meas, fixes, peb, metrics, trace_stats,
-                 fusion=None):
-    """Write ``plots/*.png`` and ``report.md`` into run folder ``d``."""
-    from .metrics import format_metrics_table, position_errors  # noqa: PLC0415
+def camera_section(scn, cam, *, plots: bool) -> list[str]:
+    """The report's ``## Camera`` lines for the camera stage's result ``cam``."""
+    c = scn.camera
+    seq = cam.frames
+    pc = seq.camera
+    rig = f"stereo, baseline {c.stereo_baseline_m:g} m" if c.stereo_baseline_m else "mono"
+    return [
+        "## Camera", "",
+        f"- {pc.width}x{pc.height} px, fx {pc.fx:.1f} px ({pc.fov_x_deg:.0f} deg "
+        f"horizontal), {rig}, {c.rate_hz:g} Hz: {cam.num_epochs} frames along the route",
+        f"- renderer: Mitsuba 3 `{c.integrator}`, {c.spp} spp, sky `{c.lighting.sky}`"
+        f"{' with per-sequence lighting variation' if c.lighting.variation else ''}; "
+        f"{'the whole route' if cam.whole else f'{len(seq)} preview frames'} "
+        f"({'from the frame cache' if seq.cache_hit else 'rendered'}, key `{seq.key}`)",
+        "- `isac-sim render SCENARIO.yaml --out DIR` writes the whole sequence in KITTI "
+        "odometry layout", "",
+        *(["![camera preview](plots/camera_preview.png)", ""] if plots else [])]
 
-    plots = d / "plots"
-    plots.mkdir(exist_ok=True)
-    errors, times = {}, {}
-    for name, est in estimates.items():
-        errors[name] = position_errors(gt, est, keep_missing=True)
-        times[name] = est.t_s
-    t_s = meas.t_s
-    los_share = np.where(meas.valid.any(1), meas.los.sum(1) / np.maximum(meas.valid.sum(1), 1),
-                         np.nan)
-    plot_map(plots / "map.png", world=world, gt=gt, estimates=estimates, meas=meas)
-    plot_error_cdf(plots / "error_cdf.png", errors, peb)
-    plot_error_time(plots / "error_vs_time.png", t_s, errors, peb, los_share, times=times,
-                    nlos=meas.valid.any(1) & ~(meas.los & meas.valid).any(1),
-                    outage=~fixes.valid)
-    if fusion is not None and fusion.output is not None:
-        plot_consistency(plots / "consistency.png", fusion, gt)
 
+def _header(scn, gt, radio, links) -> list[str]:
     r = scn.radio
-    v = meas.valid
-    nlos = v & ~meas.los
-    rej = fixes.rejected
-    lines = [
+    ts = radio.trace_stats
+    return [
         f"# Run report: {scn.name} (seed {scn.seed})", "",
         f"- scene: `{scn.scene.kind}`, trajectory: `{scn.trajectory.kind}`, "
         f"{gt.path_length_m():.0f} m in {gt.t_s[-1] - gt.t_s[0]:.1f} s",
@@ -310,19 +303,55 @@ def write_report(d: Path, *, scn, world, gt, estimates, meas, fixes, peb, metric
         f"({', '.join(f'{b.name} {b.array.rows}x{b.array.cols}' for b in r.base_stations)}), "
         f"max depth {r.max_depth}, measurement model `{r.measurement.model}` using "
         f"{', '.join(r.measurement.use)}",
-        f"- links: {v.sum()} of {v.size} with a detected path; {meas.los[v].mean():.0%} LOS "
-        f"first paths" if v.any() else "- links: none detected",
-        f"- NLOS rejection by the positioning: {rej[nlos].sum()} of {nlos.sum()} NLOS links "
-        f"rejected, {rej[v & meas.los].sum()} LOS links rejected wrongly",
-        f"- ray tracing: {'cache hit' if trace_stats.get('cache_hit') else 'traced'} "
-        f"(key `{trace_stats.get('key')}`)",
-        *(f"- **warning**: {n}" for n in getattr(meas, "notes", ())), "",
+        f"- links: {links.detected} of {links.total} with a detected path; "
+        f"{links.los / links.detected:.0%} LOS first paths" if links.detected
+        else "- links: none detected",
+        f"- NLOS rejection by the positioning: {links.nlos_rejected} of {links.nlos} NLOS links "
+        f"rejected, {links.los_rejected} LOS links rejected wrongly",
+        f"- ray tracing: {'cache hit' if ts.get('cache_hit') else 'traced'} "
+        f"(key `{ts.get('key')}`)",
+        *(f"- **warning**: {n}" for n in getattr(radio.meas, "notes", ())), ""]
+
+
+def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=None) -> None:
+    """Write the run's figures into folder ``plots`` from its stage results and scores."""
+    plots.mkdir(exist_ok=True)
+    meas, ep = radio.meas, scores.epochs
+    times = {name: est.t_s for name, est in scores.estimates.items()}
+    plot_map(plots / "map.png", world=world, gt=gt, estimates=scores.estimates, meas=meas)
+    plot_error_cdf(plots / "error_cdf.png", scores.errors, radio.peb_m)
+    plot_error_time(plots / "error_vs_time.png", meas.t_s, scores.errors, radio.peb_m,
+                    ep.los_share, times=times, nlos=ep.nlos_only, outage=~ep.radio_fix)
+    if fusion is not None:
+        plot_consistency(plots / "consistency.png", scores.fused_nees_t_s, scores.fused_nees_pos,
+                         fusion.gate_log)
+    if camera is not None:
+        write_preview(camera.frames, plots, indices=camera.preview_positions())
+
+
+def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=None) -> None:
+    """Write ``report.md`` into run folder ``d`` and, with ``output.plots``, ``plots/*.png``.
+
+    Reads the stage results (``radio``: :class:`~isac_sim.pipeline.radio.RadioResult`,
+    ``fusion``, ``camera``) and ``scores`` (:class:`~isac_sim.pipeline.scoring.Scores`);
+    computes no metric of its own.
+    """
+    plots = bool(scn.output.plots)
+    if plots:
+        write_plots(d / "plots", world=world, gt=gt, radio=radio, scores=scores, fusion=fusion,
+                    camera=camera)
+    metrics = scores.metrics
+    lines = [
+        *_header(scn, gt, radio, scores.links),
         "## Metrics", "", format_metrics_table(_table_blocks(metrics)), "",
         "`crlb_rmse_m` is the RMS position error bound (PEB) over epochs with a fix: the best "
         "any unbiased estimator could do with the same measurements.", "",
-        *(_fusion_lines(metrics, fusion) if fusion is not None else []),
-        "## Plots", "",
-        "![map](plots/map.png)", "", "![error CDF](plots/error_cdf.png)", "",
-        "![error vs time](plots/error_vs_time.png)", "",
+        *(_fusion_lines(metrics, plots=plots) if fusion is not None else []),
+        *(camera_section(scn, camera, plots=plots) if camera is not None else []),
     ]
+    if plots:
+        lines += ["## Plots", "", "![map](plots/map.png)", "", "![error CDF](plots/error_cdf.png)",
+                  "", "![error vs time](plots/error_vs_time.png)", ""]
+    else:
+        lines += ["Figures are off for this run (`output.plots: false`).", ""]
     (d / "report.md").write_text("\n".join(lines))

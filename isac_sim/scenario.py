@@ -3,7 +3,7 @@
 Unknown keys are errors, every quantity is SI unless its key says otherwise (``yaw_deg``), and
 each section is its own model so that later sections (``camera``, ``vo``, ``fusion``, ``sweep``)
 slot in without touching the others. :func:`load_scenario` turns any validation problem into an
-:class:`~isac_sim.errors.InputError` naming the field and the fix.
+:class:`~isac_sim.geometry.InputError` naming the field and the fix.
 """
 
 from __future__ import annotations
@@ -18,7 +18,9 @@ import yaml
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
                       model_validator)
 
-from .errors import InputError
+from .camera.names import TEXTURE_NAMES
+from .geometry import InputError
+from .radio.signal.grid import check_signal_config
 
 PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
@@ -280,8 +282,6 @@ class RadioConfig(Strict):
     def _signal_grid(self):
         if self.measurement.model != "signal":
             return self
-        from .radio.signal.grid import check_signal_config  # noqa: PLC0415
-
         check_signal_config(self)   # raises ValueError("... (fix: ...)")
         return self
 
@@ -383,8 +383,6 @@ class CameraConfig(Strict):
         if self.fy is not None and abs(self.fy - self.fx) > 1e-9 * self.fx:
             raise ValueError(f"fy: {self.fy} differs from fx {self.fx}; the renderer has "
                              "square pixels (fix: set fy equal to fx or drop it)")
-        from .camera.names import TEXTURE_NAMES  # noqa: PLC0415 -- constants only
-
         for key, name in self.textures.items():
             if name not in TEXTURE_NAMES:
                 raise ValueError(f"textures.{key}: unknown texture {name!r} (fix: use one of: "

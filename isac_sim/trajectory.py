@@ -1,6 +1,6 @@
 """Ground-truth trajectories: a car driving the street grid, a path through waypoints, or a file.
 
-Every trajectory is a :class:`~isac_sim.poses.Trajectory` of level poses ``T_world_body`` (body x
+Every trajectory is a :class:`~isac_sim.geometry.Trajectory` of level poses ``T_world_body`` (body x
 forward along the path, y left, z up) sampled at ``t = k / rate_hz``.
 
 Paths are straight lines joined by circular arcs, so the heading is continuous and the curvature
@@ -16,8 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
-from .poses import Trajectory, pose_from_xyz_yaw
+from .geometry import InputError, Trajectory, pose_from_xyz_yaw, read_trajectory
 from .scenario import DriveTrajectory, FileTrajectory, WaypointTrajectory
 
 WAYPOINT_CORNER_RADIUS_M = 5.0
@@ -396,8 +395,6 @@ def _waypoints(cfg: WaypointTrajectory, world) -> Trajectory:
 
 # ------------------------------------------------------------------------------- file
 def _file(cfg: FileTrajectory, world) -> Trajectory:
-    from .trajio import read_trajectory  # noqa: PLC0415
-
     traj = read_trajectory(cfg.path, format=cfg.format, rate_hz=cfg.rate_hz)
     v = np.flatnonzero(traj.valid)
     names = world.building_names_at(traj.pos_m[v])

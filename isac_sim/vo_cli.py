@@ -2,32 +2,26 @@
 C-LSTM or DeepVO) and ``eval`` (Table-2-style comparison; handler in :mod:`isac_sim.vo_eval`).
 
 Only argument parsing here; the work happens in :mod:`isac_sim.vo_data` and :mod:`vo.train`.
-:class:`vo.VOInputError` is turned into :class:`~isac_sim.errors.InputError` (one line, exit 2).
+:class:`vo.VOInputError` is an :class:`~isac_sim.geometry.errors.InputError`, which the CLI
+prints as one line (exit 2).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
-from .errors import InputError
+from vo.data import find_sequences
+from vo.preprocess import DEEPVO_PREPROCESS, PreprocessConfig
 
-
-def _as_input_error(fn):
-    def wrapped(args):
-        from vo import VOInputError  # noqa: PLC0415
-
-        try:
-            return fn(args)
-        except VOInputError as e:
-            raise InputError(e.field, e.problem, e.fix) from None
-    return wrapped
+from .geometry.errors import InputError
+from .vo_eval import add_eval_arguments, cmd_eval
 
 
 # ----------------------------------------------------------------------------------- dataset
-@_as_input_error
 def _cmd_dataset(args) -> int:
+    # deferred: pandas, sionna, mitsuba (vo_data runs the pipeline; the CLI starts without them)
     from .vo_data import DatasetSpec, render_dataset  # noqa: PLC0415
 
     spec = DatasetSpec(base_scenario=args.scenario, sequences=args.sequences, seed=args.seed,
@@ -42,8 +36,6 @@ def _cmd_dataset(args) -> int:
 
 # ------------------------------------------------------------------------------------- train
 def _sequence_folders(paths: list[str], field: str) -> list[Path]:
-    from vo.data import find_sequences  # noqa: PLC0415
-
     out = []
     for path in paths:
         p = Path(path)
@@ -54,13 +46,9 @@ def _sequence_folders(paths: list[str], field: str) -> list[Path]:
     return out
 
 
-@_as_input_error
 def _cmd_train(args) -> int:
-    from dataclasses import replace  # noqa: PLC0415
-
-    from vo.models import default_config  # noqa: PLC0415
-    from vo.preprocess import DEEPVO_PREPROCESS, PreprocessConfig  # noqa: PLC0415
-    from vo.train import TrainConfig, train  # noqa: PLC0415
+    from vo.models import default_config  # noqa: PLC0415 -- deferred: torch
+    from vo.train import TrainConfig, train  # noqa: PLC0415 -- deferred: torch
 
     size = tuple(args.image_size)
     mc = default_config(args.kind, size)
@@ -109,12 +97,7 @@ def _cmd_train(args) -> int:
 
 # -------------------------------------------------------------------------------------- eval
 def _cmd_eval(args) -> int:
-    try:
-        from .vo_eval import cmd_eval  # noqa: PLC0415
-    except ImportError:
-        raise InputError("vo eval", "the evaluation module isac_sim.vo_eval is not installed",
-                         "update isac-sim") from None
-    return _as_input_error(cmd_eval)(args)
+    return cmd_eval(args)
 
 
 def register(sub) -> None:
@@ -194,10 +177,5 @@ def register(sub) -> None:
     t.set_defaults(fn=_cmd_train)
 
     e = vsub.add_parser("eval", help="compare VO methods on held-out sequences (KITTI t_rel/r_rel)")
-    try:
-        from .vo_eval import add_eval_arguments  # noqa: PLC0415
-    except ImportError:
-        add_eval_arguments = None
-    if add_eval_arguments is not None:
-        add_eval_arguments(e)
+    add_eval_arguments(e)
     e.set_defaults(fn=_cmd_eval)

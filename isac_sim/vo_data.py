@@ -25,9 +25,16 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import InputError
+from .camera import export_sequence
+from .camera.render import camera_trajectory
+from .geometry import InputError
+from .pipeline import build_context
+from .pipeline.camera import render_scenario
+from .scenario import load_scenario
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenes" / "default.yaml"
+#: The base scenario of a dataset: the flagship scenario, shipped inside the package (a copy of
+#: scenes/default.yaml, kept equal by tests/test_vo_data.py) so an installed wheel has it too.
+DEFAULT_SCENARIO = Path(__file__).resolve().parent / "data" / "default.yaml"
 
 
 @dataclass(frozen=True)
@@ -94,13 +101,6 @@ def render_dataset(spec: DatasetSpec, out: str | Path, *, progress: bool = True,
     Sequences already in ``out`` (same seed and overrides in ``dataset.json``) are kept unless
     ``overwrite``, so an interrupted run continues where it stopped.
     """
-    from .camera import export_sequence, render_scenario  # noqa: PLC0415
-    from .camera.render import camera_trajectory  # noqa: PLC0415
-    from .run import stage_rng  # noqa: PLC0415
-    from .scenario import load_scenario  # noqa: PLC0415
-    from .trajectory import make_trajectory  # noqa: PLC0415
-    from .world import build_world  # noqa: PLC0415
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / ".cache"
@@ -123,13 +123,11 @@ def render_dataset(spec: DatasetSpec, out: str | Path, *, progress: bool = True,
             folders.append(folder)
             continue
         scn = load_scenario(base, ov)
-        world = build_world(scn.scene, seed=seed, cache_dir=cache)
-        gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-        n_cam = len(camera_trajectory(gt, scn.camera)[0])
+        ctx = build_context(scn, cache_dir=cache, progress=progress, log=log)
+        n_cam = len(camera_trajectory(ctx.gt, scn.camera)[0])
         n = min(n_cam, spec.frames)
         log(f"sequence {name} (seed {seed}): {n} frames, speed {ov['trajectory.speed_mps']:.1f} m/s")
-        seq = render_scenario(scn, world=world, gt=gt, frames=np.arange(n), progress=progress,
-                              log=log)
+        seq = render_scenario(scn, ctx=ctx, frames=np.arange(n), progress=progress, log=log)
         export_sequence(seq.folder, folder)
         T = seq.T_world_cam
         path_m = float(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).sum())

@@ -16,11 +16,22 @@ builds the parser, so this module imports nothing heavy at module level); :func:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
 
-from .errors import InputError
+import numpy as np
+
+from vo import VOInputError
+from vo.data import find_sequences, read_kitti_poses, read_kitti_sequence
+from vo.evaluate import MethodRun, evaluate_sequences, plot_errors, score_trajectory, summary, \
+    table_markdown
+from vo.kitti_metrics import KITTI_LENGTHS_M
+from vo.learned import resolve_checkpoint
+
+from .geometry.errors import InputError
+from .geometry.trajfile import write_kitti_poses_file
 
 ALL_METHODS = ("geometric_stereo", "geometric_mono", "deepvo", "clstm")
 
@@ -73,11 +84,6 @@ LEARNED = ("clstm", "deepvo")
 
 def _checkpoint_sha256(method: str, checkpoints: dict[str, str]) -> str:
     """Return the sha256 of the checkpoint file a learned ``method`` would load now."""
-    import hashlib  # noqa: PLC0415
-
-    from vo import VOInputError  # noqa: PLC0415
-    from vo.learned import resolve_checkpoint  # noqa: PLC0415
-
     try:
         path = resolve_checkpoint(checkpoints.get(method) or method)
     except VOInputError as e:
@@ -91,9 +97,6 @@ def _reused_runs(reuse, folders, methods, lengths, log, shas=None):
     sha256 in results.json equals ``shas[method]``); otherwise it runs again."""
     if reuse is None:
         return [], methods
-    from vo.data import read_kitti_poses, read_kitti_sequence  # noqa: PLC0415
-    from vo.evaluate import MethodRun, score_trajectory  # noqa: PLC0415
-
     d = Path(reuse)
     res_path = d / "results.json"
     if not res_path.exists():
@@ -138,11 +141,6 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
     Returns the summary dict also written to ``results.json``. Raises :class:`InputError`
     (through the CLI) for folders without sequences or ground truth.
     """
-    from vo.data import find_sequences  # noqa: PLC0415
-    from vo.evaluate import (evaluate_sequences, plot_errors, summary,  # noqa: PLC0415
-                             table_markdown)
-    from vo.kitti_metrics import KITTI_LENGTHS_M  # noqa: PLC0415
-
     folders = []
     for d in data:
         if not Path(d).exists():
@@ -172,25 +170,18 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
     summ["checkpoint_sha256"] = shas
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    import numpy as np  # noqa: PLC0415
-
     for r in runs:
         if r.est_T is not None:
             d = out / r.method
             d.mkdir(exist_ok=True)
-            rows = (np.linalg.inv(r.est_T[0]) @ r.est_T)[:, :3, :].reshape(len(r.est_T), 12)
-            (d / f"{r.sequence}.txt").write_text(
-                "".join(" ".join(repr(float(v)) for v in row) + "\n" for row in rows))
+            write_kitti_poses_file(d / f"{r.sequence}.txt", np.linalg.inv(r.est_T[0]) @ r.est_T)
     (out / "results.json").write_text(json.dumps(_json_safe(summ), indent=1) + "\n")
     table = table_markdown(summ, list(methods))
     (out / "table.md").write_text(table)
     plot_errors(summ, out)
     if also_lengths_m:
-        from vo.evaluate import score_trajectory  # noqa: PLC0415
-
         alt = tuple(also_lengths_m)
         inputs = {f.name: f for f in folders}
-        from vo.data import read_kitti_sequence  # noqa: PLC0415
         for r in runs:
             gt = read_kitti_sequence(inputs[r.sequence]).T_world_cam[:len(r.est_T)]
             r.score = score_trajectory(gt, r.est_T, lengths=alt)
@@ -206,8 +197,6 @@ def run_eval(data: list[str], *, methods: list[str], out: str | Path,
 
 def cmd_eval(args) -> int:
     """The ``isac-sim vo eval`` handler: parse-free, calls :func:`run_eval` and prints the table."""
-    from vo.evaluate import table_markdown  # noqa: PLC0415
-
     ck = {k: v for k, v in (("clstm", args.clstm), ("deepvo", args.deepvo)) if v}
     log = (lambda *a, **k: None) if args.quiet else print
     out = Path(args.out) if args.out else Path("runs") / "vo_eval"

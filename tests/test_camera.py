@@ -17,9 +17,12 @@ import numpy as np
 import pytest
 import yaml
 
-from isac_sim.errors import InputError
-from isac_sim.poses import pose_from_xyz_yaw
+from isac_sim.camera.render import render_sequence, scenario_texture_seed
+from isac_sim.geometry import InputError, pose_from_xyz_yaw, read_kitti_poses_file
+from isac_sim.pipeline import stage_rng
 from isac_sim.scenario import CameraConfig, parse_scenario
+from isac_sim.trajectory import make_trajectory
+from isac_sim.world import build_world
 from isac_sim.world.model import Surface, World
 from isac_sim.world.ply import merge_meshes, prism_parts, write_ply
 
@@ -153,10 +156,6 @@ def smoke_scenario(**camera) -> object:
 
 @pytest.fixture(scope="module")
 def smoke_world(tmp_path_factory):
-    from isac_sim.run import stage_rng
-    from isac_sim.trajectory import make_trajectory
-    from isac_sim.world import build_world
-
     scn = smoke_scenario()
     cache = tmp_path_factory.mktemp("cache")
     world = build_world(scn.scene, seed=scn.seed, cache_dir=cache)
@@ -164,14 +163,21 @@ def smoke_world(tmp_path_factory):
     return world, gt, cache
 
 
+def render_frames(scn, *, cache_dir, world, gt, **kw):
+    """The frames of ``scn`` along ``gt`` as a run renders them (its texture seed and its
+    camera stream's lighting draw)."""
+    return render_sequence(world, gt, scn.camera, cache_dir=cache_dir,
+                           texture_seed=scenario_texture_seed(scn),
+                           rng=stage_rng(scn.seed, "camera"), **kw)
+
+
 def test_kitti_export_reads_back_the_poses(smoke_world, tmp_path):
-    from isac_sim.camera import export_sequence, read_calib, read_sequence, render_scenario
+    from isac_sim.camera import export_sequence, read_calib, read_sequence
     from isac_sim.camera.model import mount_transform
-    from isac_sim.trajio import read_kitti_poses_file
 
     world, gt, cache = smoke_world
     scn = smoke_scenario(stereo_baseline_m=0.54, depth=True, rate_hz=5.0)
-    seq = render_scenario(scn, cache_dir=cache, world=world, gt=gt, progress=False)
+    seq = render_frames(scn, cache_dir=cache, world=world, gt=gt, progress=False)
     out = export_sequence(seq.folder, tmp_path / "seq")
     for sub in ("image_2", "image_3", "depth_2"):
         assert len(list((out / sub).glob("*.png"))) == len(seq)
@@ -199,33 +205,29 @@ def test_kitti_export_reads_back_the_poses(smoke_world, tmp_path):
 
 
 def test_cache_hit_and_key(smoke_world):
-    from isac_sim.camera import render_scenario
-
     world, gt, cache = smoke_world
     kw = dict(cache_dir=cache, world=world, gt=gt, progress=False, frames=np.array([0, 3]))
-    a = render_scenario(smoke_scenario(), **kw)
-    b = render_scenario(smoke_scenario(), **kw)
+    a = render_frames(smoke_scenario(), **kw)
+    b = render_frames(smoke_scenario(), **kw)
     assert b.cache_hit and b.key == a.key
     # what the render reads changes the key; what it does not read does not
-    assert render_scenario(smoke_scenario(spp=2), **kw).key != a.key
-    assert render_scenario(smoke_scenario(rate_hz=5.0), **kw).key != a.key
+    assert render_frames(smoke_scenario(spp=2), **kw).key != a.key
+    assert render_frames(smoke_scenario(rate_hz=5.0), **kw).key != a.key
     scn = smoke_scenario().model_copy(update={"radio": smoke_scenario().radio.model_copy(
         update={"tx_power_dbm": 10.0})})
-    assert render_scenario(scn, **kw).key == a.key
+    assert render_frames(scn, **kw).key == a.key
 
 
 def test_same_seed_same_frames_other_seed_other_frames(smoke_world, tmp_path):
-    from isac_sim.camera import render_scenario
-
     world, gt, _ = smoke_world
     scn = smoke_scenario(integrator="direct", spp=2, width=128, height=64)
     kw = dict(world=world, gt=gt, progress=False, frames=np.array([0, 5]))
-    a = render_scenario(scn, cache_dir=tmp_path / "a", **kw)
-    b = render_scenario(scn, cache_dir=tmp_path / "b", **kw)
+    a = render_frames(scn, cache_dir=tmp_path / "a", **kw)
+    b = render_frames(scn, cache_dir=tmp_path / "b", **kw)
     assert not b.cache_hit
     for k in range(len(a)):
         assert a.image_path(k).read_bytes() == b.image_path(k).read_bytes()
-    c = render_scenario(smoke_scenario(integrator="direct", spp=2, width=128, height=64,
+    c = render_frames(smoke_scenario(integrator="direct", spp=2, width=128, height=64,
                                        texture_seed=99), cache_dir=tmp_path / "a", **kw)
     assert not np.array_equal(a.image(0), c.image(0))
 

@@ -6,6 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from isac_sim.pipeline import build_context, run_scenario
+from isac_sim.pipeline.camera import camera_stage, render_scenario
+from isac_sim.scenario import load_scenario
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["camera.width=64", "camera.height=32", "camera.spp=1", "camera.integrator=albedo",
         "trajectory.length_m=6"]
@@ -47,9 +53,6 @@ def test_render_cli_bad_input_is_one_line_exit_2(tmp_path):
 
 
 def test_run_report_has_a_camera_preview(tmp_path):
-    from isac_sim.run import run_scenario
-    from isac_sim.scenario import load_scenario
-
     # no VO here (tiny frames of a straight 6 m drive): only the camera preview is under test
     scn = load_scenario(ROOT / "scenes" / "smoke.yaml",
                         TINY + [f"output.cache_dir={tmp_path}/c", "output.dir=" + str(tmp_path),
@@ -57,28 +60,22 @@ def test_run_report_has_a_camera_preview(tmp_path):
     res = run_scenario(scn, out=tmp_path / "run", progress=False, log=lambda *a, **k: None)
     rep = (res.run_dir / "report.md").read_text()
     assert "## Camera" in rep and "plots/camera_preview.png" in rep
+    assert "6 preview frames" in rep   # without VO only the preview's frames are rendered
     assert (res.run_dir / "plots" / "camera_preview.png").stat().st_size > 0
     assert (res.run_dir / "plots" / "camera_preview.gif").stat().st_size > 0
 
 
 def test_preview_reuses_the_whole_sequence_when_cached(tmp_path):
-    from isac_sim.camera import render_scenario
-    from isac_sim.camera.preview import preview_sequence
-    from isac_sim.run import stage_rng
-    from isac_sim.scenario import load_scenario
-    from isac_sim.trajectory import make_trajectory
-    from isac_sim.world import build_world
-
-    scn = load_scenario(ROOT / "scenes" / "smoke.yaml", TINY)
-    world = build_world(scn.scene, seed=scn.seed, cache_dir=tmp_path)
-    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-    kw = dict(cache_dir=tmp_path, world=world, gt=gt)
-    assert render_scenario(scn, only_cached=True, **kw) is None
-    sub = preview_sequence(scn, world, gt, cache_dir=tmp_path)
-    assert sub.info["preview_subset"] and len(sub) == 6
-    full = render_scenario(scn, progress=False, **kw)
-    again = preview_sequence(scn, world, gt, cache_dir=tmp_path)
-    assert again.key == full.key and len(again) == len(full) > 6
+    scn = load_scenario(ROOT / "scenes" / "smoke.yaml",
+                        TINY + [f"output.cache_dir={tmp_path}", "vo=null"])
+    ctx = build_context(scn, progress=False, log=lambda *a, **k: None)
+    assert render_scenario(scn, ctx=ctx, only_cached=True) is None
+    sub = camera_stage(ctx)
+    assert not sub.whole and len(sub.frames) == 6 == len(sub.preview_positions())
+    full = render_scenario(scn, ctx=ctx, progress=False)
+    again = camera_stage(ctx)
+    assert again.whole and again.frames.key == full.key and len(full) > 6
+    np.testing.assert_array_equal(again.preview_positions(), sub.preview)
     # a frame rendered alone equals the same epoch in the whole sequence (seeded by epoch)
-    k = sub.info["preview_frames"][3]
-    assert (sub.image(3) == full.image(k)).all()
+    k = int(sub.preview[3])
+    assert (sub.frames.image(3) == full.image(k)).all()

@@ -21,7 +21,7 @@ PAIR_STARTS = (40, 120, 200, 280, 360)   # camera epochs spread over the route (
 
 @pytest.fixture(scope="module")
 def seq(tmp_path_factory):
-    from isac_sim.camera import render_scenario
+    from isac_sim.pipeline.camera import render_scenario
 
     scn = load_scenario(ROOT / "scenes" / "default.yaml")
     frames = np.concatenate([[s, s + 1] for s in PAIR_STARTS])

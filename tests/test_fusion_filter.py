@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from fusion import (GateConfig, InconsistentRatesError, Measurement, NoOverlapError,
-                    NotPositiveDefiniteError, PositionFix, ProcessNoise, StateLayout, VOIncrements,
-                    chi2_bounds, consistency_summary, nees, nlos_rejection_scores, rts_smooth,
-                    run_filter)
+from fusion import (FilterConfig, FusionEKF, GateConfig, InconsistentRatesError, Measurement,
+                    NoOverlapError, NotPositiveDefiniteError, PositionFix, ProcessNoise,
+                    StateLayout, ToA, VOIncrements, chi2_bounds, consistency_summary, nees,
+                    nlos_rejection_scores, rts_smooth, run_filter)
 from fusion.simulate import (default_base_stations, simulate_drive, simulate_radio,
                              simulate_vo)
 
@@ -36,8 +36,9 @@ def test_filter_equals_handwritten_linear_kalman_filter_and_rts_equals_filterpy(
     meas = [Measurement(float(tt), PositionFix(R), z) for tt, z in zip(t, zs)]
     x0 = np.zeros(9)
     x0[3], x0[8] = 0.01, 1.0
-    res = run_filter(x0, P0, 0.0, measurements=meas, noise=q,
-                     gate=GateConfig(probability=None, recover_after_s=None))
+    res = run_filter(x0, P0, 0.0, measurements=meas,
+                     config=FilterConfig(noise=q, gate=GateConfig(probability=None,
+                                                                  recover_after_s=None)))
     # hand-written KF (textbook form, no Joseph)
     x, P = x0.copy(), P0.copy()
     H = np.zeros((3, 9))
@@ -84,8 +85,9 @@ def test_nees_and_nis_inside_chi2_bounds_on_known_noise():
     nees_runs, nis_all, dof_all = [], [], []
     for seed in range(runs):
         truth, vo, meas, _, x0 = _scenario(seed, duration=15.0)
-        res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET,
-                         gate=GateConfig(probability=None, recover_after_s=None))
+        res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas,
+                         config=FilterConfig(noise=QUIET, gate=GateConfig(
+                             probability=None, recover_after_s=None)))
         xt = truth.state(res.t_s)
         nees_runs.append(nees(xt, res.x, res.P, idx=idx))
         n, d = res.nis()
@@ -102,7 +104,7 @@ def test_nees_and_nis_inside_chi2_bounds_on_known_noise():
 
 def test_scale_state_converges_to_true_vo_scale_error():
     truth, vo, meas, _, x0 = _scenario(5, scale=1.25, duration=30.0)
-    res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET)
+    res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, config=FilterConfig(noise=QUIET))
     s, sd = res.x[-1, 8], np.sqrt(res.P[-1, 8, 8])
     assert s == pytest.approx(1 / 1.25, abs=max(4 * sd, 2e-3))
     assert abs(res.x[0, 8] - 0.8) > 0.15      # it started at 1, far from the truth
@@ -115,10 +117,10 @@ def _rmse(res, truth):
 
 def test_gating_rejects_injected_nlos_outliers():
     truth, vo, meas, labels, x0 = _scenario(11, nlos=0.15)
-    gated = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET,
-                       gate=GateConfig(probability=0.99))
-    open_ = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET,
-                       gate=GateConfig(probability=None))
+    gated = run_filter(x0, P0, 0.0, vo=vo, measurements=meas,
+                       config=FilterConfig(noise=QUIET, gate=GateConfig(probability=0.99)))
+    open_ = run_filter(x0, P0, 0.0, vo=vo, measurements=meas,
+                       config=FilterConfig(noise=QUIET, gate=GateConfig(probability=None)))
     rec = [g for g in gated.gates if g.kind in ("toa", "aoa")]
     assert len(rec) == len(labels)
     sc = nlos_rejection_scores(np.array([not g.accepted for g in rec]), labels)
@@ -129,15 +131,16 @@ def test_gating_rejects_injected_nlos_outliers():
     assert g.t_s == meas[0].t_s and g.source == meas[0].model.source and g.kind == "toa"
     assert np.isfinite(g.nis) and g.threshold == pytest.approx(6.6349, abs=1e-3)
     assert _rmse(gated, truth) < 0.5 * _rmse(open_, truth)
-    huber = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET,
-                       gate=GateConfig(probability=None, huber=True))
+    huber = run_filter(x0, P0, 0.0, vo=vo, measurements=meas,
+                       config=FilterConfig(noise=QUIET,
+                                           gate=GateConfig(probability=None, huber=True)))
     assert _rmse(huber, truth) < _rmse(open_, truth)
     assert min(g.weight for g in huber.gates) < 0.5
 
 
 def test_rts_lowers_rmse_and_covariance():
     truth, vo, meas, _, x0 = _scenario(21)
-    res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET)
+    res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, config=FilterConfig(noise=QUIET))
     sm = rts_smooth(res)
     assert _rmse(sm, truth) < 0.8 * _rmse(res, truth)
     tr = np.trace(res.P[:, :3, :3], axis1=1, axis2=2)
@@ -150,7 +153,7 @@ def test_vo_dropout_uses_constant_velocity_fallback():
     truth, vo, meas, _, x0 = _scenario(4, dropout=(10.0, 13.0))
     # no radio during the VO outage either: only the CV model carries the state
     meas = [m for m in meas if not 9.0 < m.t_s < 14.0]
-    res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET)
+    res = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, config=FilterConfig(noise=QUIET))
     inside = (res.t_s > 10.05) & (res.t_s < 13.0)
     assert not res.vo_step[inside].any() and res.vo_step[res.t_s > 15].all()
     e = np.linalg.norm(res.x[:, :3] - truth.state(res.t_s)[:, :3], axis=1)
@@ -162,9 +165,10 @@ def test_vo_dropout_uses_constant_velocity_fallback():
 
 def test_vo_as_measurement_matches_vo_as_prediction_roughly():
     truth, vo, meas, _, x0 = _scenario(8)
-    a = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, noise=QUIET)
-    b = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, vo_mode="measure",
-                   noise=ProcessNoise(accel_std_mps2=2.0, yaw_accel_std_radps2=0.5))
+    a = run_filter(x0, P0, 0.0, vo=vo, measurements=meas, config=FilterConfig(noise=QUIET))
+    b = run_filter(x0, P0, 0.0, vo=vo, measurements=meas,
+                   config=FilterConfig(vo_mode="measure", noise=ProcessNoise(
+                       accel_std_mps2=2.0, yaw_accel_std_radps2=0.5)))
     assert _rmse(a, truth) < 0.6 and _rmse(b, truth) < 1.0
     assert any(g.kind == "vo" for g in b.gates)
 
@@ -182,8 +186,9 @@ def test_tdoa_with_white_clock_bias_state():
     P = np.zeros((10, 10))
     P[:9, :9] = P0
     P[9, 9] = 100.0 ** 2
-    res = run_filter(x0, P, 0.0, vo=vo, measurements=meas, layout=lay, noise=QUIET,
-                     clock_model="white", clock_prior_std_m=100.0)
+    res = run_filter(x0, P, 0.0, vo=vo, measurements=meas,
+                     config=FilterConfig(layout=lay, noise=QUIET, clock_model="white",
+                                         clock_prior_std_m=100.0))
     i = res.at(t_r)
     np.testing.assert_allclose(res.x[i, 9], clock, atol=1.5)
     assert _rmse(res, truth) < 0.5
@@ -214,15 +219,17 @@ def test_lost_filter_reinitialises_from_a_snapshot_fix():
     truth, vo, meas, _, x0 = _scenario(6)
     x0 = x0.copy()
     x0[0] += 30.0
-    res = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=meas, noise=QUIET,
-                     gate=GateConfig(probability=0.99, recover_after_s=1.0))
+    res = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=meas,
+                     config=FilterConfig(noise=QUIET, gate=GateConfig(probability=0.99,
+                                                                      recover_after_s=1.0)))
     assert len(res.resets) >= 1 and 1.0 <= res.resets[0] <= 3.0
     e = np.linalg.norm(res.x[:, :3] - truth.state(res.t_s)[:, :3], axis=1)
     assert e[res.t_s < 0.9].min() > 25 and e[res.t_s > res.resets[0] + 1.0].max() < 1.0
     assert any(g.forced for g in res.gates)
     # with recovery off it stays lost
-    stuck = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=meas, noise=QUIET,
-                       gate=GateConfig(probability=0.99, recover_after_s=None))
+    stuck = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=meas,
+                       config=FilterConfig(noise=QUIET, gate=GateConfig(probability=0.99,
+                                                                        recover_after_s=None)))
     es = np.linalg.norm(stuck.x[:, :3] - truth.state(stuck.t_s)[:, :3], axis=1)
     assert es[(stuck.t_s > res.resets[0] + 1.0) & (stuck.t_s < 10.0)].max() > 10.0
 
@@ -232,16 +239,15 @@ def test_one_base_station_never_triggers_recovery():
     x0 = x0.copy()
     x0[0] += 30.0
     one = [m for m in meas if m.model.source == 0]
-    res = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=one, noise=QUIET,
-                     gate=GateConfig(probability=0.99, recover_after_s=1.0))
+    res = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=one,
+                     config=FilterConfig(noise=QUIET, gate=GateConfig(probability=0.99,
+                                                                      recover_after_s=1.0)))
     assert res.resets == [] and not any(g.forced for g in res.gates)
 
 
 def test_ranges_shorter_than_predicted_are_never_rejected():
     """NLOS only lengthens a path: a range far below the prediction is taken (partially),
     one far above is rejected, and switching the rule off rejects both."""
-    from fusion import FusionEKF, ToA
-
     x0 = np.zeros(9)
     x0[8] = 1.0
     P = np.eye(9) * 0.01
@@ -256,3 +262,71 @@ def test_ranges_shorter_than_predicted_are_never_rejected():
             assert 0.0 < kf.x[0] < 5.0 and rec.weight == pytest.approx(rec.threshold / rec.nis)
         else:
             assert kf.x[0] == 0.0
+
+
+def test_gate_records_carry_their_measurement_id():
+    """Each gate record names the measurement it was made on, even when two measurements share
+    time, source and kind and the NIS order swaps them: checked against a hand-written EKF."""
+    s = np.array([100.0, 0.0, 0.0])
+    x0 = np.zeros(9)
+    x0[4], x0[8] = 2.0, 1.0
+    P = P0 * 4.0
+    sd = 0.3
+    good, bad = 99.0 + 0.1, 99.0 + 2.5          # true range after 0.5 s at 2 m/s: 99 m
+    meas = [Measurement(0.5, ToA(s, sd, source="bs0"), np.array([bad]), id="bad"),
+            Measurement(0.5, ToA(s, sd, source="bs0"), np.array([good]), id=("good", 1))]
+    res = run_filter(x0, P, 0.0, measurements=meas,
+                     config=FilterConfig(gate=GateConfig(probability=None, recover_after_s=None),
+                                         order="nis"))
+    by_id = {g.measurement_id: g for g in res.gates}
+    assert set(by_id) == {"bad", ("good", 1)} and len(res.gates) == 2
+    assert res.gates[0].measurement_id == ("good", 1)       # the more consistent one first
+    # hand-written EKF update from the stored prior of the step at 0.5 s
+    k = int(res.at([0.5])[0])
+    x, C = res.x_prior[k].copy(), res.P_prior[k].copy()
+
+    def rng_and_jac(x):
+        d = x[:3] - s
+        r = float(np.linalg.norm(d))
+        H = np.zeros((1, 9))
+        H[0, :3] = d / r
+        return r, H
+
+    nis = []
+    for z in (good, bad):
+        r, H = rng_and_jac(x)
+        S = float((H @ C @ H.T)[0, 0]) + sd ** 2
+        y = z - r
+        nis.append(y * y / S)
+        K = C @ H.T / S
+        x = x + K[:, 0] * y
+        C = (np.eye(9) - K @ H) @ C
+    assert by_id[("good", 1)].nis == pytest.approx(nis[0], rel=1e-9)
+    assert by_id["bad"].nis == pytest.approx(nis[1], rel=1e-9)
+    np.testing.assert_allclose(res.x[k], x, rtol=0, atol=1e-9)
+
+
+def test_measurement_ids_survive_the_timeline():
+    truth, vo, meas, _, x0 = _scenario(3, nlos=0.1, duration=10.0)
+    tagged = [Measurement(m.t_s, m.model, m.z, id=i) for i, m in enumerate(meas)]
+    order = np.random.default_rng(0).permutation(len(tagged))   # any input order
+    res = run_filter(x0, P0, 0.0, vo=vo, measurements=[tagged[i] for i in order],
+                     config=FilterConfig(noise=QUIET, order="nis"))
+    ids = [g.measurement_id for g in res.gates]
+    assert sorted(ids) == list(range(len(meas)))               # each exactly once
+    for g in res.gates:
+        m = meas[g.measurement_id]
+        assert abs(g.t_s - m.t_s) < 1e-9 and g.source == m.model.source
+        assert g.kind == m.model.kind and g.dof == m.model.dim
+    assert [g.t_s for g in res.gates] == sorted(g.t_s for g in res.gates)
+    # without ids the records say None
+    plain = run_filter(x0, P0, 0.0, vo=vo, measurements=meas[:10],
+                       config=FilterConfig(noise=QUIET))
+    assert all(g.measurement_id is None for g in plain.gates)
+
+
+def test_filter_config_rejects_unknown_modes():
+    with pytest.raises(ValueError, match="order.*fix"):
+        FilterConfig(order="best")
+    with pytest.raises(ValueError, match="vo_mode.*fix"):
+        FilterConfig(vo_mode="fuse")

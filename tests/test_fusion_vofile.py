@@ -74,8 +74,10 @@ def test_overlap_and_rate_errors(tmp_path):
     t_bad = t.copy()
     t_bad[5] = t_bad[4]
     write_tum(tmp_path / "b.tum", t_bad, T)
-    with pytest.raises(InconsistentRatesError, match="do not increase at pose 5"):
+    # a file whose stamps do not increase is a bad file (the shared reader's rule, file:line)
+    with pytest.raises(TrajectoryFileError, match="does not increase") as e:
         read_vo_file(tmp_path / "b.tum")
+    assert e.value.field == f"{tmp_path / 'b.tum'}:7"   # line 1 is the header comment
 
 
 def test_bad_files(tmp_path):
@@ -88,8 +90,11 @@ def test_bad_files(tmp_path):
     with pytest.raises(TrajectoryFileError, match="quaternion norm"):
         read_tum_poses(tmp_path / "d.tum")
     (tmp_path / "e.txt").write_text("2 0 0 0 0 1 0 0 0 0 1 0\n")
-    with pytest.raises(TrajectoryFileError, match="not a rotation"):
+    with pytest.raises(TrajectoryFileError, match="not orthonormal"):
         read_kitti_poses(tmp_path / "e.txt")
+    # within the shared tolerance (1e-3) a rotation is projected onto SO(3), as before
+    (tmp_path / "f.txt").write_text("1.0004 0 0 0 0 1 0 0 0 0 1 0\n")
+    np.testing.assert_allclose(read_kitti_poses(tmp_path / "f.txt")[0], np.eye(4), atol=1e-15)
 
 
 def test_camera_to_body_covariance_is_the_adjoint_to_first_order():

@@ -3,7 +3,7 @@
 import pytest
 
 from isac_sim import llvm
-from isac_sim.errors import EnvironmentProblem
+from isac_sim.geometry import EnvironmentProblem
 
 
 @pytest.mark.parametrize("path, major", [

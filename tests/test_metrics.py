@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
 from isac_sim.metrics import (
     KITTI_LENGTHS_M,
     METRIC_KEYS,
@@ -23,8 +23,8 @@ from isac_sim.metrics import (
     position_errors,
     umeyama_alignment,
 )
-from isac_sim.poses import Trajectory, pose_from_xyz_yaw, rot_z, se3
-from isac_sim.trajio import write_kitti_poses_file, write_trajectory, write_tum_trajectory_file
+from isac_sim.geometry import Trajectory, pose_from_xyz_yaw, rot_z, se3
+from isac_sim.geometry import write_kitti_poses_file, write_trajectory, write_tum_trajectory_file
 
 
 def smooth_drive(rng: np.random.Generator, n: int, *, step_m: float = 1.2,

@@ -5,7 +5,7 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
 from isac_sim.scenario import apply_overrides, load_scenario, parse_scenario
 
 MINIMAL = {"name": "t", "radio": {"base_stations": [{"name": "a", "position": [0, 0, 10]}]}}

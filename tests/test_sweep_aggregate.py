@@ -11,7 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from isac_sim.sweep.aggregate import (aggregate, bootstrap_interval, markdown_tables,
+from isac_sim.geometry import Trajectory, pose_from_xyz_yaw, write_trajectory
+from isac_sim.sweep.aggregate import (aggregate, bootstrap_interval, log_mean_interval,
+                                      markdown_tables, mean_interval, metric_support,
                                       run_errors, select_metrics, t_interval)
 from isac_sim.sweep.summary import flatten
 
@@ -114,9 +116,6 @@ def test_flatten_nested_metric_blocks():
 
 
 def test_run_errors_from_trajectory_files(tmp_path):
-    from isac_sim.poses import Trajectory, pose_from_xyz_yaw
-    from isac_sim.trajio import write_trajectory
-
     t = np.arange(20) / 10.0
     gt_p = np.column_stack([3.0 * t, np.zeros_like(t), np.full_like(t, 1.5)])
     gt = Trajectory(t, pose_from_xyz_yaw(gt_p, np.zeros_like(t)))
@@ -133,3 +132,93 @@ def test_run_errors_from_trajectory_files(tmp_path):
     np.testing.assert_allclose(t_s, t[keep])
     np.testing.assert_allclose(e, off[keep], rtol=1e-9)
     assert set(out) == {"radio"}
+
+
+def test_metric_support_from_the_name():
+    for m in ("radio.ate_rmse_m", "fused.p90_m", "vo.t_rel_pct", "vo.r_rel_deg_per_100m",
+              "fused.nees_pos_mean", "smoothed.nis_mean", "conditions.los.fused.p50_m",
+              "fused.resets", "radio.crlb_rmse_m"):
+        assert metric_support(m) == "positive", m
+    for m in ("radio.availability", "radio.los_share", "conditions.nlos_only.share",
+              "fused.gate_false_rejection_rate", "fused.nees_pos_inside95",
+              "gating.all.precision", "gating.toa.recall"):
+        assert metric_support(m) == "unit", m
+    assert metric_support("fused.scale_final") == "real"
+
+
+def test_log_interval_of_a_lognormal_mean_is_positive_and_covers_at_the_nominal_rate():
+    """Known lognormal: true mean exp(mu + sigma^2 / 2). Over many 4-seed samples the interval
+    is always positive and covers the true mean close to 95 % of the time (the modified Cox
+    interval is near nominal, not exact: Olsson 2005 reports 93-95 % at small n)."""
+    rng = np.random.default_rng(7)
+    mu, sigma = np.log(20.0), 0.8
+    true_mean = math.exp(mu + sigma ** 2 / 2)
+    trials, hits, t_neg = 4000, 0, 0
+    for _ in range(trials):
+        x = rng.lognormal(mu, sigma, size=4)
+        lo, hi = log_mean_interval(x, 0.95)
+        assert 0.0 < lo < hi
+        hits += lo <= true_mean <= hi
+        t_neg += t_interval(x, 0.95)[0] < 0
+    assert 0.92 <= hits / trials <= 0.97, hits / trials
+    assert t_neg > 0.05 * trials          # what it replaces: the t interval goes negative
+
+
+def test_log_interval_matches_the_closed_form():
+    x = np.array([1.0, math.e, math.e ** 2])        # y = 0, 1, 2: ybar 1, s^2 1
+    half = 4.302652729749464 * math.sqrt(1 / 3 + 1 / 4)   # t_{0.975, 2}
+    lo, hi = log_mean_interval(x, 0.95)
+    assert lo == pytest.approx(math.exp(1.5 - half), rel=1e-12)
+    assert hi == pytest.approx(math.exp(1.5 + half), rel=1e-12)
+
+
+def test_mean_interval_respects_the_support():
+    rng = np.random.default_rng(0)
+    p90 = np.array([2.0, 4.0, 9.0, 180.0])          # a skewed 4-seed p90 [m]
+    assert t_interval(p90)[0] < 0                     # the complaint
+    lo, hi, how = mean_interval(p90, "positive", 0.95, 2000, rng)
+    assert how == "log-t (Cox)" and 0 < lo < p90.mean() < hi
+    # a zero: log undefined, the bootstrap of the mean stays within the values
+    lo, hi, how = mean_interval(np.array([0.0, 1.0, 3.0]), "positive", 0.95, 2000, rng)
+    assert how == "bootstrap" and 0.0 <= lo <= hi <= 3.0
+    # shares stay in [0, 1]
+    lo, hi, how = mean_interval(np.array([0.05, 1.0, 1.0]), "unit", 0.95, 2000, rng)
+    assert how.startswith("t, clipped") and 0.0 <= lo and hi == 1.0
+    assert t_interval(np.array([0.05, 1.0, 1.0]))[1] > 1.0
+    # real metrics keep the t interval; equal values give a point; out-of-support falls back
+    x = np.array([-1.0, 0.5, 2.0])
+    assert mean_interval(x, "real", 0.95, 100, rng)[:2] == t_interval(x)
+    assert mean_interval(x, "positive", 0.95, 100, rng)[2] == "t"
+    assert mean_interval(np.array([1.0, 1.0]), "unit", 0.95, 100, rng) == \
+        (1.0, 1.0, "none (all values equal)")
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(0.001, 1e4), min_size=2, max_size=12))
+def test_positive_intervals_are_positive_and_contain_the_mean(values):
+    x = np.array(values)
+    lo, hi, _ = mean_interval(x, "positive", 0.95, 200, np.random.default_rng(0))
+    assert 0.0 <= lo <= x.mean() * (1 + 1e-12) and x.mean() <= hi * (1 + 1e-12)
+
+
+def test_aggregate_intervals_respect_each_metrics_support():
+    rng = np.random.default_rng(2)
+    rows = [dict(point=p, seed=s, run_id=f"r{p}{s}", status="ok", error=None,
+                 **{"radio.p90_m": rng.lognormal(0.0, 1.5), "radio.availability":
+                    rng.choice([0.2, 1.0]), "fused.scale_final": rng.normal(1.0, 0.1)})
+            for p in range(4) for s in range(4)]
+    df = pd.DataFrame(rows)
+    metrics = ["radio.p90_m", "radio.availability", "fused.scale_final"]
+    agg = aggregate(df, [], metrics, n_resamples=300).set_index(["metric", "point"])
+    p90 = agg.loc["radio.p90_m"]
+    assert (p90["mean_lo"] > 0).all() and set(p90["mean_ci"]) <= {"log-t (Cox)", "bootstrap"}
+    av = agg.loc["radio.availability"]
+    assert ((av["mean_lo"] >= 0) & (av["mean_hi"] <= 1)).all()
+    sc = agg.loc["fused.scale_final"]
+    for p, g in df.groupby("point"):
+        assert (sc.loc[p, "mean_lo"], sc.loc[p, "mean_hi"]) == t_interval(g["fused.scale_final"])
+    # the median's and the p90's bootstrap draws do not depend on the mean's method
+    alone = aggregate(df, [], ["radio.p90_m"], n_resamples=300).set_index("point")
+    np.testing.assert_array_equal(alone["median_lo"], p90["median_lo"])
+    md = markdown_tables(agg.reset_index(), [], 0.95)
+    assert "Interval of the mean: " in md

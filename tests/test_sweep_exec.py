@@ -16,8 +16,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from isac_sim.errors import InputError
-from isac_sim.sweep import run_sweep
+from isac_sim.geometry import InputError
+from isac_sim.pipeline import run_scenario
+from isac_sim.scenario import Scenario, parse_scenario
+from isac_sim.sweep import run_sweep, write_report
 from isac_sim.sweep.grid import plan_runs
 from isac_sim.sweep.schema import load_sweep
 from isac_sim.sweep.summary import result_columns
@@ -90,10 +92,13 @@ def test_local_sweep_contract(ref):
     man = json.loads((res.dir / "manifest.json").read_text())
     assert [r["run_id"] for r in man["runs"]] == list(df["run_id"])
     # runs of one seed share the city: 2 worlds and 2 traces for 8 runs, no temporary files
+    # (one folder per cache entry, isac_sim.cache; temporaries start with ".tmp-")
     cache = res.dir / "cache"
-    assert len(list((cache / "traces").glob("*.parquet"))) == 2
-    assert not [p for p in (cache / "traces").iterdir() if p.suffix != ".parquet"]
+    traces = list((cache / "traces").iterdir())
+    assert len(traces) == 2 and all((t / "paths.parquet").is_file() for t in traces)
+    assert not [p for p in traces if p.name.startswith(".")]
     assert len([p for p in (cache / "worlds").iterdir() if not p.name.startswith(".")]) == 2
+    assert not [p for p in (cache / "worlds").iterdir() if p.name.startswith(".")]
     assert sorted(os.listdir(res.dir / "runs")) == sorted(df["run_id"])
     # more power cannot make the radio-only fix worse here (LOS-dominated smoke street)
     g = df.groupby("radio.tx_power_dbm")["radio.crlb_rmse_m"].mean()
@@ -211,7 +216,7 @@ def test_trace_once_when_only_non_geometric_keys_vary(mixed):
     _, res = mixed
     df = res.summary[res.summary["status"] == "ok"]
     assert len(df) == 4
-    assert len(list((res.dir / "cache" / "traces").glob("*.parquet"))) == 1
+    assert len(list((res.dir / "cache" / "traces").glob("*/paths.parquet"))) == 1
     assert int((~df["exec.trace_cache_hit"].astype(bool)).sum()) == 1  # traced once
     assert (df.loc[df["exec.trace_cache_hit"].astype(bool), "exec.solver_calls"] == 0).all()
     for c in [c for c in df if c.startswith("exec.") and c.endswith("_cache_hit")
@@ -220,8 +225,6 @@ def test_trace_once_when_only_non_geometric_keys_vary(mixed):
 
 
 def test_report_from_the_run_folders(ref, tmp_path):
-    from isac_sim.sweep import write_report
-
     _, res = ref
     rep = write_report(res.dir)
     text = rep.read_text()
@@ -267,9 +270,6 @@ def test_worker_pins_threads_before_heavy_imports():
 
 def test_plan_matches_run_scenario_identity(ref):
     """A sweep run is the single run of its scenario (same radio metrics, to the bit)."""
-    from isac_sim.run import run_scenario
-    from isac_sim.scenario import parse_scenario
-
     f, res = ref
     runs = plan_runs(load_sweep(f), res.dir)
     r = runs[3]
@@ -283,8 +283,6 @@ def test_plan_matches_run_scenario_identity(ref):
 
 def test_render_once_when_only_non_geometric_keys_vary(tmp_path):
     """The camera preview of every run (plots on) comes from one render in the shared cache."""
-    from isac_sim.scenario import Scenario
-
     if "camera" not in Scenario.model_fields:
         pytest.skip("the scenario has no camera section yet")
     small_cam = {k: v for k, v in SMALL.items() if k != "camera"}

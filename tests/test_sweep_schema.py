@@ -15,7 +15,7 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
 from isac_sim.sweep.grid import expand_grid, plan_runs
 from isac_sim.sweep.schema import load_sweep, parse_axis, parse_sweep
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
 from isac_sim.scenario import (DriveTrajectory, FileTrajectory, ProceduralScene, SionnaScene,
                                WaypointTrajectory)
 from isac_sim.trajectory import (WAYPOINT_CORNER_RADIUS_M, make_trajectory, plan_drive,

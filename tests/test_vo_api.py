@@ -68,7 +68,7 @@ def test_poses_chain_relative_motion():
     np.testing.assert_allclose(P[0], T0)
     # the interface's definition: T_rel[k] = inv(P[k]) @ P[k+1]
     np.testing.assert_allclose(np.linalg.inv(P[:-1]) @ P[1:], T_rel, atol=1e-12)
-    assert len(r) == 6
+    assert len(r) == 5 and r.num_frames == 6   # len counts steps, as fusion.VOIncrements
 
 
 def test_with_covariance_models():

@@ -200,7 +200,7 @@ def test_dataset_overrides_are_seeded_and_varied(tmp_path):
     assert all(o["camera.lighting.variation"] is True for o in a)
     # long enough for the frames at cruise speed
     assert all(o["trajectory.length_m"] >= o["trajectory.speed_mps"] * 100 / 10 for o in a)
-    from isac_sim.errors import InputError
+    from isac_sim.geometry import InputError
 
     with pytest.raises(InputError, match="speed"):
         DatasetSpec(speed_mps=(12.0, 5.0))
@@ -258,3 +258,12 @@ def test_frame_strides_give_exact_composed_labels(tmp_path):
 
     with pytest.raises(VOInputError, match="strides"):
         TrainConfig(strides=(0, 1))
+
+
+def test_the_packaged_base_scenario_is_the_flagship_one():
+    """``vo dataset`` reads its base scenario from inside the package (an installed wheel has
+    no scenes/ folder); it must stay the same file as scenes/default.yaml."""
+    from isac_sim.vo_data import DEFAULT_SCENARIO
+
+    root = Path(__file__).resolve().parents[1]
+    assert DEFAULT_SCENARIO.read_bytes() == (root / "scenes" / "default.yaml").read_bytes()

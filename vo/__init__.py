@@ -1,4 +1,5 @@
-"""Visual odometry as a standalone library (numpy, torch, OpenCV; never imports isac_sim).
+"""Visual odometry as a standalone library (numpy, torch, OpenCV; of isac_sim it imports only the
+geometry leaf :mod:`isac_sim.geometry`: poses, KITTI files, the input error).
 
 - :mod:`vo.preprocess` -- mean-RGB subtraction, resize to multiples of 64, bias-field correction
   (N4 or homomorphic), 5x5 Gaussian smoothing; batched.
@@ -10,7 +11,9 @@
 - :mod:`vo.learned` -- ``load_model`` / ``LearnedVO.predict`` for inference.
 - :mod:`vo.api` -- ``estimate``, the one entry point over all methods (learned and geometric).
 - :mod:`vo.geometric` -- classical baselines (OpenCV): monocular feature VO with the scale from
-  the camera height (VISO2-M-like) and stereo VO by PnP RANSAC (VISO2-S-like), with covariances.
+  the camera height (VISO2-M-like) and stereo VO by PnP RANSAC (VISO2-S-like), with covariances;
+  a package: ``features``, ``calibration`` (covariances), ``ground`` (road plane), ``mono``,
+  ``stereo``.
 - :mod:`vo.kitti_metrics` -- the KITTI devkit's t_rel / r_rel and Umeyama alignment.
 - :mod:`vo.evaluate` -- per-sequence and combined scores, ATE, error curves, the Table-2 table.
 
@@ -23,23 +26,16 @@ This module stays import-light (no torch, no cv2), so ``import vo`` is cheap.
 
 from __future__ import annotations
 
+from isac_sim.geometry.errors import InputError
 
-class VOInputError(ValueError):
+
+class VOInputError(InputError):
     """Bad user input to the vo library (a folder, a checkpoint, a size).
 
-    Same shape as ``isac_sim.errors.InputError`` (which vo must not import): ``field`` names the
-    offending item, ``problem`` says what is wrong, ``fix`` what to do. The isac-sim CLI turns it
-    into one line on stderr and exit code 2.
+    An :class:`isac_sim.geometry.errors.InputError` (hence also a ``ValueError``): ``field``
+    names the offending item, ``problem`` says what is wrong, ``fix`` what to do. The isac-sim
+    CLI prints it as one line on stderr with exit code 2, as any ``InputError``.
     """
-
-    def __init__(self, field: str, problem: str, fix: str | None = None):
-        self.field = field
-        self.problem = problem
-        self.fix = fix
-        msg = f"{field}: {problem}"
-        if fix:
-            msg += f" (fix: {fix})"
-        super().__init__(msg)
 
 
 __all__ = ["VOInputError"]

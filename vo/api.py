@@ -17,7 +17,6 @@ Conventions (shared with ``vo.learned`` and the fusion):
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,10 @@ from typing import Literal
 
 import numpy as np
 
-from . import VOInputError
+from isac_sim.geometry.lie import chain
+
+from . import VOInputError, geometric, learned
+from .data import read_kitti_sequence
 
 Method = Literal["clstm", "deepvo", "geometric_mono", "geometric_stereo"]
 METHODS = ("clstm", "deepvo", "geometric_mono", "geometric_stereo")
@@ -40,7 +42,8 @@ class VOResult:
 
     ``t_s (N,)`` frame times [s]; ``T_rel (N-1, 4, 4)``; ``cov (N-1, 6, 6)`` [m^2, rad^2];
     ``valid (N-1,)`` bool; ``method`` as passed to :func:`estimate` (conventions: module
-    docstring).
+    docstring). ``len()`` counts the steps (``N-1``, as ``fusion.VOIncrements`` does);
+    :attr:`num_frames` the frames (``N``).
     """
 
     t_s: np.ndarray
@@ -50,6 +53,12 @@ class VOResult:
     method: str
 
     def __len__(self) -> int:
+        """The number of steps ``N-1`` (relative poses), not of frames."""
+        return len(self.T_rel)
+
+    @property
+    def num_frames(self) -> int:
+        """The number of frames ``N``."""
         return len(self.t_s)
 
     def poses(self, T0: np.ndarray | None = None) -> np.ndarray:
@@ -57,11 +66,7 @@ class VOResult:
 
         Invalid steps contribute their identity (the camera is held where it was).
         """
-        out = np.empty((len(self.T_rel) + 1, 4, 4))
-        out[0] = np.eye(4) if T0 is None else np.asarray(T0, dtype=float)
-        for k, T in enumerate(self.T_rel):
-            out[k + 1] = out[k] @ T
-        return out
+        return chain(self.T_rel, None if T0 is None else np.asarray(T0, dtype=float))
 
     def with_covariance(self, model: Literal["method", "fixed"] = "method", *,
                         scale: float = 1.0, fixed_std_m: float = 0.05,
@@ -199,18 +204,14 @@ def estimate(left: np.ndarray, *, method: Method, K: np.ndarray | None = None,
         if left.ndim != 4:
             raise VOInputError("left", "the learned models need RGB frames (N, H, W, 3)",
                                "pass colour frames")
-        from .learned import load_model  # noqa: PLC0415 -- torch is heavy
-
         left = np.asarray(left)
 
         # "default" means the method's own shipped model (vo.learned maps it to the C-LSTM)
         ck = method if checkpoint is None or str(checkpoint) == "default" else checkpoint
-        model = load_model(ck, kind=method)
+        model = learned.load_model(ck, kind=method)
         T_rel, cov = model.predict(left, progress=progress)
         valid = np.ones(n - 1, bool)
         return VOResult(t, T_rel, cov, valid, method)
-
-    from . import geometric  # noqa: PLC0415 -- cv2 is heavy
 
     K = _check_K(K)
     if method == "geometric_mono":
@@ -240,22 +241,6 @@ def estimate(left: np.ndarray, *, method: Method, K: np.ndarray | None = None,
 # KITTI folders
 
 
-def _read_P(calib: Path) -> dict[str, np.ndarray]:
-    out = {}
-    for k, line in enumerate(calib.read_text().split("\n"), start=1):
-        name, sep, rest = line.partition(":")
-        if not sep:
-            continue
-        vals = rest.split()
-        if len(vals) == 12:
-            try:
-                out[name.strip()] = np.array([float(v) for v in vals]).reshape(3, 4)
-            except ValueError:
-                raise VOInputError(f"{calib}:{k}", "holds something that is not a number",
-                                   "write 12 numbers after each name") from None
-    return out
-
-
 @dataclass(frozen=True)
 class KittiInput:
     """What :func:`estimate_kitti` read: the frames, calibration and (if present) ground truth."""
@@ -283,14 +268,12 @@ def read_kitti_input(folder: str | os.PathLike, *, stereo: bool, camera: str = "
     are :class:`FrameFolder` objects read on demand instead of arrays. Raises
     :class:`~vo.VOInputError` naming what is missing or inconsistent.
     """
-    from .data import read_kitti_sequence  # noqa: PLC0415
-
     seq = read_kitti_sequence(folder, camera=camera, require_poses=require_poses)
     f = Path(folder)
     calib = f / "calib.txt"
     if not calib.exists():
         raise VOInputError(str(f), "has no calib.txt", "add KITTI's calib.txt (P0..P3 lines)")
-    P = _read_P(calib)
+    P = seq.calib
     key = "P" + camera.rsplit("_", 1)[-1]
     if key not in P:
         raise VOInputError(str(calib), f"has no {key}: line", f"add the {key} projection matrix")
@@ -320,11 +303,10 @@ def read_kitti_input(folder: str | os.PathLike, *, stereo: bool, camera: str = "
             raise VOInputError(str(rdir), f"frames are {right.shape[2]}x{right.shape[1]}, the left "
                                f"ones {left.shape[2]}x{left.shape[1]}", "export both at one size")
     h = None
-    meta = f / "sequence.json"
-    if meta.exists():
+    if "T_world_cam0" in seq.info:
         try:
-            h = float(np.asarray(json.loads(meta.read_text())["T_world_cam0"])[2, 3])
-        except (KeyError, ValueError, IndexError, json.JSONDecodeError):
+            h = float(seq.T_world_cam0[2, 3])
+        except (ValueError, IndexError, TypeError):
             h = None
     T = seq.T_world_cam[:n] if seq.T_world_cam is not None else None
     return KittiInput(f, left, right, K, baseline, seq.t_s[:n], T, h)

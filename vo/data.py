@@ -19,67 +19,31 @@ same rig): relative motions of the two differ by that lever arm only, which is i
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from isac_sim.geometry import calib as _calib
+from isac_sim.geometry import kitti as _kitti
+from isac_sim.geometry import trajfile
+from isac_sim.geometry.kitti import IMAGE_EXTS, KittiSequence
+from isac_sim.geometry.lie import (chain, matrix_to_vector, relative_pose_vectors, relative_poses,
+                                   vector_to_matrix)
 
 from . import VOInputError
 from .preprocess import Preprocessor
 
 PathLike = str | os.PathLike
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".ppm")
+
+# the pose-label helpers (relative_poses, matrix_to_vector, vector_to_matrix,
+# relative_pose_vectors, chain) live in isac_sim.geometry.lie and are re-exported here
 
 
 # ------------------------------------------------------------------------------- pose labels
-def relative_poses(T_world_cam: np.ndarray) -> np.ndarray:
-    """Return ``T_rel (N-1, 4, 4)`` with ``T_rel[k] = inv(T[k]) @ T[k+1]`` of poses ``(N, 4, 4)``."""
-    T = np.asarray(T_world_cam, dtype=np.float64)
-    R0t = np.swapaxes(T[:-1, :3, :3], -1, -2)
-    out = np.zeros((len(T) - 1, 4, 4))
-    out[:, :3, :3] = R0t @ T[1:, :3, :3]
-    out[:, :3, 3] = np.einsum("nij,nj->ni", R0t, T[1:, :3, 3] - T[:-1, :3, 3])
-    out[:, 3, 3] = 1.0
-    return out
-
-
-def matrix_to_vector(T: np.ndarray) -> np.ndarray:
-    """Return 6-vectors ``(*, 6)`` ``[t, rotvec]`` [m, rad] of SE(3) matrices ``(*, 4, 4)``."""
-    T = np.asarray(T, dtype=np.float64)
-    shp = T.shape[:-2]
-    R = T[..., :3, :3].reshape(-1, 3, 3)
-    r = Rotation.from_matrix(R).as_rotvec().reshape(shp + (3,))
-    return np.concatenate([T[..., :3, 3], r], axis=-1)
-
-
-def vector_to_matrix(v: np.ndarray) -> np.ndarray:
-    """Return SE(3) matrices ``(*, 4, 4)`` of 6-vectors ``(*, 6)`` ``[t, rotvec]`` [m, rad]."""
-    v = np.asarray(v, dtype=np.float64)
-    shp = v.shape[:-1]
-    R = Rotation.from_rotvec(v.reshape(-1, 6)[:, 3:]).as_matrix().reshape(shp + (3, 3))
-    T = np.zeros(shp + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = v[..., :3]
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def relative_pose_vectors(T_world_cam: np.ndarray) -> np.ndarray:
-    """Return the relative-pose labels ``(N-1, 6)`` of camera poses ``(N, 4, 4)``."""
-    return matrix_to_vector(relative_poses(T_world_cam))
-
-
-def chain(T_rel: np.ndarray, T0: np.ndarray | None = None) -> np.ndarray:
-    """Return absolute poses ``(N, 4, 4)`` from relative ones ``(N-1, 4, 4)`` (``T0`` default I)."""
-    out = np.empty((len(T_rel) + 1, 4, 4))
-    out[0] = np.eye(4) if T0 is None else T0
-    for k, Tk in enumerate(T_rel):
-        out[k + 1] = out[k] @ Tk
-    return out
-
-
 def hflip_labels(v: np.ndarray) -> np.ndarray:
     """Return the labels ``(*, 6)`` of the horizontally mirrored images.
 
@@ -92,172 +56,47 @@ def hflip_labels(v: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- KITTI folders
-def _read_matrix_lines(path: Path, ncols: int, what: str) -> np.ndarray:
-    rows = []
-    for k, line in enumerate(path.read_text(encoding="utf-8-sig").split("\n"), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        tok = s.split()
-        if len(tok) != ncols:
-            raise VOInputError(f"{path}:{k}", f"{len(tok)} numbers on the line, want {ncols}",
-                               f"write {what} with {ncols} numbers a line")
-        try:
-            rows.append([float(t) for t in tok])
-        except ValueError:
-            raise VOInputError(f"{path}:{k}", "holds something that is not a number",
-                               f"write {what} as plain numbers") from None
-    return np.array(rows, dtype=np.float64).reshape(-1, ncols)
+# One reader for all (isac_sim.geometry.kitti / trajfile / calib, with their validation rules);
+# here it raises VOInputError.
 
 
 def read_kitti_poses(path: PathLike) -> np.ndarray:
-    """Return the poses ``(N, 4, 4)`` of a KITTI pose file (12 numbers a line)."""
-    p = Path(path)
-    a = _read_matrix_lines(p, 12, "KITTI poses (r11 r12 r13 tx r21 ... tz)")
-    T = np.zeros((len(a), 4, 4))
-    T[:, :3, :] = a.reshape(-1, 3, 4)
-    T[:, 3, 3] = 1.0
-    return T
+    """Return the poses ``(N, 4, 4)`` of a KITTI pose file (12 numbers a line; rules:
+    :mod:`isac_sim.geometry.trajfile`)."""
+    return trajfile.read_kitti_poses_file(path, error=VOInputError)
 
 
 def read_kitti_calib(path: PathLike, camera: str = "image_2") -> np.ndarray | None:
-    """Return the intrinsics ``K (3, 3)`` of ``camera`` (from ``P2:``/``P0:`` ...) or None."""
+    """Return the intrinsics ``K (3, 3)`` of ``camera`` (from ``P2:``/``P0:`` ...), or None when
+    the file or the line is missing."""
     p = Path(path)
     if not p.exists():
         return None
-    key = "P" + camera.rsplit("_", 1)[-1] + ":"
-    for line in p.read_text().split("\n"):
-        if line.startswith(key):
-            P = np.array([float(t) for t in line[len(key):].split()]).reshape(3, 4)
-            return P[:, :3].copy()
-    return None
-
-
-@dataclass
-class KittiSequence:
-    """One KITTI odometry sequence folder. ``image_paths`` (N); ``T_world_cam (N, 4, 4)`` or None
-    (no ground truth); ``t_s (N,)`` [s]; ``K (3, 3)`` or None; ``name`` the folder name."""
-
-    folder: Path
-    name: str
-    image_paths: list[Path]
-    t_s: np.ndarray
-    T_world_cam: np.ndarray | None = None
-    K: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.image_paths)
-
-    def load_images(self, indices=None) -> np.ndarray:
-        """Return frames ``(n, H, W, 3)`` uint8 RGB (all, or those at ``indices``)."""
-        import cv2  # noqa: PLC0415
-
-        idx = range(len(self)) if indices is None else indices
-        frames = []
-        shape = None
-        for i in idx:
-            p = self.image_paths[i]
-            im = cv2.imread(str(p), cv2.IMREAD_COLOR)
-            if im is None:
-                raise VOInputError(str(p), "cannot be read as an image",
-                                   "re-export the sequence or remove the broken file")
-            if shape is None:
-                shape = im.shape
-            elif im.shape != shape:
-                raise VOInputError(str(p), f"size {im.shape[1]}x{im.shape[0]} differs from the "
-                                   f"sequence's {shape[1]}x{shape[0]}",
-                                   "all frames of a sequence must have one size")
-            frames.append(cv2.cvtColor(im, cv2.COLOR_BGR2RGB))
-        return np.stack(frames) if frames else np.zeros((0, 1, 1, 3), np.uint8)
-
-    def labels(self) -> np.ndarray:
-        """Return the relative-pose labels ``(N-1, 6)``."""
-        if self.T_world_cam is None:
-            raise VOInputError(str(self.folder), "has no ground-truth poses",
-                               "put poses.txt in the folder (or ../../poses/NN.txt)")
-        return relative_pose_vectors(self.T_world_cam)
-
-
-def _pose_file(folder: Path) -> Path | None:
-    for cand in (folder / "poses.txt", folder.parent.parent / "poses" / f"{folder.name}.txt"):
-        if cand.exists():
-            return cand
-    return None
+    return _calib.intrinsics(_calib.read_calib(p, error=VOInputError), camera)
 
 
 def read_kitti_sequence(folder: PathLike, *, camera: str = "image_2", require_poses: bool = True,
                         rate_hz: float = 10.0) -> KittiSequence:
-    """Return the :class:`KittiSequence` in ``folder`` (see the module docstring for the layout).
+    """Return the :class:`~isac_sim.geometry.kitti.KittiSequence` in ``folder`` (layout: the
+    module docstring).
 
     Raises :class:`~vo.VOInputError` if the folder or its images are missing, the pose file is
     missing (when ``require_poses``) or its pose count, or that of ``times.txt``, differs from
     the number of images. Without ``times.txt`` frames are ``1 / rate_hz`` apart.
     """
-    f = Path(folder)
-    if not f.is_dir():
-        raise VOInputError(str(f), "is not a folder", "pass a KITTI odometry sequence folder")
-    img_dir = f / camera
-    if not img_dir.is_dir():
-        raise VOInputError(str(f), f"has no {camera}/ folder of frames",
-                           f"pass a KITTI sequence folder (with {camera}/000000.png ...)")
-    paths = sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_EXTS)
-    if len(paths) < 2:
-        raise VOInputError(str(img_dir), f"holds {len(paths)} frame(s), need at least 2",
-                           "export the sequence's frames into it")
-    # frames are numbered 000000.png ...; a gap means a missing image
-    stems = [p.stem for p in paths]
-    if all(s.isdigit() for s in stems):
-        nums = np.array([int(s) for s in stems])
-        expect = np.arange(nums[0], nums[0] + len(nums))
-        if nums[0] != 0 or not np.array_equal(nums, expect):
-            missing = sorted(set(range(int(nums.max()) + 1)) - set(nums.tolist()))
-            raise VOInputError(str(img_dir), f"frames are missing (e.g. {missing[0]:06d}, "
-                               f"{len(missing)} in all)",
-                               "re-export the sequence; frame numbers must run 0, 1, 2 ...")
-    poses = None
-    pf = _pose_file(f)
-    if pf is not None:
-        poses = read_kitti_poses(pf)
-        if len(poses) != len(paths):
-            raise VOInputError(str(pf), f"has {len(poses)} poses but {img_dir} has {len(paths)} "
-                               "frames", "give one pose per frame (line k = frame k)")
-    elif require_poses:
-        raise VOInputError(str(f), "has no poses.txt (nor ../../poses/<name>.txt)",
-                           "export the ground truth with the frames, or pass a folder that has it")
-    tf = f / "times.txt"
-    if tf.exists():
-        t = _read_matrix_lines(tf, 1, "times").ravel()
-        if len(t) != len(paths):
-            raise VOInputError(str(tf), f"has {len(t)} time stamps but {img_dir} has "
-                               f"{len(paths)} frames", "give one time stamp per frame")
-    else:
-        t = np.arange(len(paths)) / rate_hz
-    K = read_kitti_calib(f / "calib.txt", camera)
-    return KittiSequence(folder=f, name=f.name, image_paths=paths, t_s=t, T_world_cam=poses, K=K)
+    return _kitti.read_kitti_sequence(folder, camera=camera, require_poses=require_poses,
+                                      rate_hz=rate_hz, error=VOInputError)
 
 
 def find_sequences(root: PathLike) -> list[Path]:
     """Return the sequence folders under ``root``: ``root`` itself if it is one, else every
     sub-folder (and ``sequences/*``) that has an ``image_2/`` folder, sorted by name."""
-    r = Path(root)
-    if (r / "image_2").is_dir():
-        return [r]
-    if not r.is_dir():
-        raise VOInputError(str(r), "is not a folder", "pass a dataset or sequence folder")
-    cands = sorted(p for p in list(r.iterdir()) + list((r / "sequences").glob("*"))
-                   if p.is_dir() and (p / "image_2").is_dir())
-    if not cands:
-        raise VOInputError(str(r), "holds no KITTI sequence folders (none with image_2/)",
-                           "make one with `isac-sim vo dataset` or point at a KITTI dataset folder")
-    return cands
+    return _kitti.find_sequences(root, error=VOInputError)
 
 
 # -------------------------------------------------------------------------- training dataset
 def _prep_cache_path(seq: KittiSequence, preprocessor: Preprocessor) -> Path:
     """Return the cache file of ``seq``'s prepared frames under ``preprocessor``'s steps 1-3."""
-    import hashlib  # noqa: PLC0415
-    import json  # noqa: PLC0415
-
     cfg = preprocessor.config.to_dict()
     cfg.pop("subtract_mean")
     files = [(p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in seq.image_paths]
@@ -401,3 +240,8 @@ class SequenceSet:
         b, t1, c, h, w = x.shape
         x = self.preprocessor.normalize(x.reshape(b * t1, c, h, w)).reshape(b, t1, c, h, w)
         return np.ascontiguousarray(x), y
+
+
+__all__ = ["IMAGE_EXTS", "KittiSequence", "SequenceSet", "chain", "find_sequences", "hflip_labels",
+           "matrix_to_vector", "read_kitti_calib", "read_kitti_poses", "read_kitti_sequence",
+           "relative_pose_vectors", "relative_poses", "vector_to_matrix"]

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .api import KITTI_CAMERA_HEIGHT_M, estimate, read_kitti_input
+from .geometric import nees
 from .kitti_metrics import KITTI_LENGTHS_M, KittiErrors, kitti_errors, trajectory_distances, \
     umeyama_alignment
 
@@ -197,9 +199,6 @@ def evaluate_sequences(folders: list[str | os.PathLike], methods: list[str], *,
     (no right camera for stereo, no checkpoint) raises :class:`~vo.VOInputError` - nothing is
     silently skipped. ``seed`` seeds the geometric methods' RANSAC per sequence.
     """
-    from .api import estimate, read_kitti_input  # noqa: PLC0415
-    from .geometric import nees  # noqa: PLC0415 -- numpy only, but keeps cv2 out at import
-
     checkpoints = checkpoints or {}
     runs = []
     for i, folder in enumerate(folders):
@@ -211,7 +210,6 @@ def evaluate_sequences(folders: list[str | os.PathLike], methods: list[str], *,
         for m in methods:
             h = camera_height_m if camera_height_m is not None else inp.camera_height_m
             if m == "geometric_mono" and h is None:
-                from .api import KITTI_CAMERA_HEIGHT_M  # noqa: PLC0415
                 h = KITTI_CAMERA_HEIGHT_M
             t0 = time.perf_counter()
             res = estimate(inp.left, method=m, K=inp.K, t_s=inp.t_s, right=inp.right,

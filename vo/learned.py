@@ -16,7 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from isac_sim.geometry.lie import vector_to_matrix
+
 from . import VOInputError
+from .preprocess import PreprocessConfig, Preprocessor
 
 PathLike = str | os.PathLike
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
@@ -51,8 +54,7 @@ class LearnedVO:
     def __init__(self, ck: dict, *, path: Path | None = None, device: str = "auto"):
         import torch  # noqa: PLC0415
 
-        from .models import ModelConfig, build_model  # noqa: PLC0415
-        from .preprocess import PreprocessConfig, Preprocessor  # noqa: PLC0415
+        from .models import ModelConfig, build_model  # noqa: PLC0415 -- deferred: torch
 
         self.path = path
         self.config = ModelConfig.from_dict(ck["model_config"])
@@ -114,8 +116,6 @@ class LearnedVO:
     def predict(self, images: np.ndarray, *, batch: int = 32, progress: bool = False
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Return ``T_rel (N-1, 4, 4)`` and ``cov (N-1, 6, 6)`` of frames ``(N, H, W, 3)`` uint8."""
-        from .data import vector_to_matrix  # noqa: PLC0415
-
         v, var = self.predict_vectors(images, batch=batch, progress=progress)
         cov = np.zeros((len(v), 6, 6))
         idx = np.arange(6)
@@ -131,7 +131,7 @@ def load_model(path_or_name: PathLike = "default", *, kind: str | None = None,
     input size raises :class:`~vo.VOInputError` (e.g. asking for ``method="deepvo"`` with a
     C-LSTM checkpoint).
     """
-    from .train import read_checkpoint  # noqa: PLC0415
+    from .train import read_checkpoint  # noqa: PLC0415 -- deferred: torch
 
     p = resolve_checkpoint(path_or_name)
     ck = read_checkpoint(p)

@@ -25,16 +25,18 @@ model (``out``) is the best checkpoint without the optimiser state.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Literal
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from . import VOInputError
 from .data import SequenceSet, hflip_labels
@@ -262,28 +264,93 @@ def _set_rng_state(rng: np.random.Generator, state: dict) -> None:
     rng.bit_generator.state = state
 
 
-def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
-          model_cfg: ModelConfig, prep_cfg: PreprocessConfig, train_cfg: TrainConfig,
-          workdir: PathLike, out: PathLike | None = None, resume: bool = False,
-          init: PathLike | None = None, progress: bool = True,
-          log: Callable[[str], None] = print) -> dict:
-    """Train a model and return a summary dict (best epoch, validation figures, pairs/s).
+@dataclass
+class TrainState:
+    """Progress of a training run; every checkpoint stores these entries at its top level.
 
-    ``train_folders`` / ``val_folders``: KITTI sequence folders with poses. ``workdir`` holds
-    ``last.pt`` / ``best.pt`` and ``history.json``; ``out`` receives the exported best model.
-    ``resume``: continue from ``workdir/last.pt`` (its configs are used; a different model kind
-    or image size than the checkpoint's raises :class:`VOInputError`). ``init``: start a new
-    run from the weights of this checkpoint (fine-tuning with a fresh optimiser and schedule;
-    the checkpoint's model and preprocessing configs, mean RGB and output standardisation are
-    kept, since its weights expect them); with ``resume`` it is ignored (the run continues
-    from its own ``last.pt``, which already started from those weights).
+    ``epoch`` epochs finished; ``step_in_epoch`` batches of the current epoch done;
+    ``epoch_rng`` the numpy RNG state at the start of the current epoch (None between epochs:
+    a resumed epoch replays its plan from it); ``best_val`` / ``best_epoch`` the best
+    validation pose loss and its epoch (1-based; -1 none yet); ``bad_epochs`` epochs since;
+    ``history`` one record per epoch; ``train_time_s`` [s] of training over all sessions;
+    ``train_sequences`` / ``val_sequences`` names; ``init_from`` the fine-tuning source.
     """
-    import json  # noqa: PLC0415
 
-    from tqdm import tqdm  # noqa: PLC0415
+    epoch: int = 0
+    step_in_epoch: int = 0
+    epoch_rng: dict | None = None
+    best_val: float = math.inf
+    best_epoch: int = -1
+    bad_epochs: int = 0
+    history: list = field(default_factory=list)
+    train_time_s: float = 0.0
+    train_sequences: list = field(default_factory=list)
+    val_sequences: list = field(default_factory=list)
+    init_from: dict | None = None
 
-    workdir = Path(workdir)
-    last_path, best_path = workdir / "last.pt", workdir / "best.pt"
+    def to_dict(self) -> dict:
+        """Return the entries (shallow, in field order) as a checkpoint holds them."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def update_from(self, ck: dict) -> None:
+        """Take the entries a checkpoint ``ck`` has (a resumed run)."""
+        for f in fields(self):
+            if f.name in ck:
+                setattr(self, f.name, ck[f.name])
+
+
+@dataclass
+class _Run:
+    """What one training session works with: configs, data, model, optimiser, RNG, paths."""
+
+    model_cfg: ModelConfig
+    prep_cfg: PreprocessConfig
+    train_cfg: TrainConfig
+    pre: Preprocessor
+    tr: SequenceSet
+    va: SequenceSet
+    model: torch.nn.Module
+    opt: torch.optim.Optimizer
+    rng: np.random.Generator
+    device: torch.device
+    workdir: Path
+    progress: bool
+    log: Callable[[str], None]
+
+    @property
+    def last_path(self) -> Path:
+        return self.workdir / "last.pt"
+
+    @property
+    def best_path(self) -> Path:
+        return self.workdir / "best.pt"
+
+    def payload(self, state: TrainState, with_optimizer: bool = True) -> dict:
+        st = dict(state.to_dict(), rng=_rng_state(self.rng),
+                  torch_rng=torch.get_rng_state().tolist())
+        return _payload(self.model, self.opt, model_cfg=self.model_cfg, prep_cfg=self.prep_cfg,
+                        train_cfg=self.train_cfg, mean_rgb=self.pre.mean_rgb, state=st,
+                        with_optimizer=with_optimizer)
+
+
+@dataclass
+class _EpochOutcome:
+    """How a pass over an epoch's batches ended: the smoothed training pose loss, pairs
+    trained, duration [s]; ``time_limit``: the time limit was hit; ``finished``: every batch of
+    the epoch is done (False only when the time limit struck mid-epoch)."""
+
+    loss_avg: float | None
+    pairs_done: int
+    dt_s: float
+    time_limit: bool
+    finished: bool
+
+
+def _resolve_configs(model_cfg, prep_cfg, train_cfg, workdir: Path, resume: bool, init):
+    """Return ``(model_cfg, prep_cfg, train_cfg, ck, ck_init)``: the configs of the run after
+    ``resume`` (from ``last.pt``) or ``init`` (the checkpoint's model and preprocessing), and
+    the checkpoints read; raises :class:`VOInputError` for a mismatch."""
+    last_path = workdir / "last.pt"
     ck = None
     if resume:
         if not last_path.exists():
@@ -318,12 +385,13 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
     if tuple(prep_cfg.image_size) != tuple(model_cfg.image_size):
         raise VOInputError("image_size", f"preprocessing gives {prep_cfg.image_size}, the model "
                            f"takes {model_cfg.image_size}", "use one image size for both")
-    if not train_folders:
-        raise VOInputError("train data", "no training sequences", "pass --data DIR")
-    if not val_folders:
-        raise VOInputError("validation data", "no validation sequences",
-                           "pass --val DIR (sequences of other world seeds)")
+    return model_cfg, prep_cfg, train_cfg, ck, ck_init
 
+
+def _set_up(train_folders, val_folders, model_cfg, prep_cfg, train_cfg, workdir, init, ck,
+            ck_init, progress, log) -> tuple[_Run, TrainState]:
+    """Seed torch and numpy, load and preprocess the data, build the model and optimiser and
+    restore a resumed run's state; return the run and its state."""
     torch.set_num_threads(max(1, train_cfg.threads))
     device = _device(train_cfg.device)
     torch.manual_seed(train_cfg.seed)
@@ -351,140 +419,189 @@ def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
         log(f"output standardisation: mean {np.round(mean, 4).tolist()}, "
             f"std {np.round(std, 4).tolist()}")
     opt = _optimizer(model, train_cfg)
-    state = {"epoch": 0, "step_in_epoch": 0, "epoch_rng": None, "best_val": math.inf,
-             "best_epoch": -1, "bad_epochs": 0, "history": [], "train_time_s": 0.0,
-             "train_sequences": tr.names, "val_sequences": va.names,
-             "init_from": None if ck_init is None else {
-                 "path": str(init), "git_hash": ck_init.get("git_hash"),
-                 "train_time_s": ck_init.get("train_time_s"),
-                 "train_config": ck_init.get("train_config")}}
+    state = TrainState(train_sequences=tr.names, val_sequences=va.names,
+                       init_from=None if ck_init is None else {
+                           "path": str(init), "git_hash": ck_init.get("git_hash"),
+                           "train_time_s": ck_init.get("train_time_s"),
+                           "train_config": ck_init.get("train_config")})
+    run = _Run(model_cfg, prep_cfg, train_cfg, pre, tr, va, model, opt, rng, device,
+               Path(workdir), progress, log)
     if ck is not None:
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
-        for k in state:
-            if k in ck:
-                state[k] = ck[k]
+        state.update_from(ck)
         _set_rng_state(rng, ck["rng"])
         torch.set_rng_state(torch.tensor(ck["torch_rng"], dtype=torch.uint8))
-        log(f"resumed from {last_path}: epoch {state['epoch']}, step {state['step_in_epoch']}")
+        log(f"resumed from {run.last_path}: epoch {state.epoch}, step {state.step_in_epoch}")
     log(f"{model_cfg.kind}: {count_parameters(model):,} parameters, input "
         f"{model_cfg.image_size[0]}x{model_cfg.image_size[1]}, device {device}")
+    return run, state
 
-    def payload(with_optimizer=True):
-        st = dict(state, rng=_rng_state(rng), torch_rng=torch.get_rng_state().tolist())
-        return _payload(model, opt, model_cfg=model_cfg, prep_cfg=prep_cfg, train_cfg=train_cfg,
-                        mean_rgb=pre.mean_rgb, state=st, with_optimizer=with_optimizer)
 
-    t_run0 = time.monotonic()
-    time0 = state["train_time_s"]
-    stop_reason = "epochs"
-    while state["epoch"] < train_cfg.epochs:
-        # The epoch's batches come from the RNG state at its start, so a resumed epoch replays
-        # the same plan and skips the steps already done.
-        if state["epoch_rng"] is None:
-            state["epoch_rng"] = _rng_state(rng)
-        _set_rng_state(rng, state["epoch_rng"])
-        plan = tr.epoch_batches(rng, batch_size=train_cfg.batch_size, min_len=train_cfg.min_len,
-                                max_len=train_cfg.max_len, num_pairs=train_cfg.pairs_per_epoch,
-                                strides=train_cfg.strides)
-        flips = [rng.random(len(items)) < (0.5 if train_cfg.hflip else 0.0) for items, _ in plan]
-        model.train()
-        t_ep = time.monotonic()
-        t_ck = time.monotonic()
-        pairs_done = 0
-        loss_avg = None
-        bar = tqdm(range(state["step_in_epoch"], len(plan)), desc=f"epoch {state['epoch'] + 1}",
-                   disable=not progress, unit="batch", initial=state["step_in_epoch"],
-                   total=len(plan))
-        interrupted = False
-        try:
-            for j in bar:
-                items, L = plan[j]
-                x, y = tr.batch(items, L, flip=flips[j])
-                x = torch.from_numpy(x).to(device)
-                y = torch.from_numpy(y).to(device)
-                pose, log_var, _ = model(x)
-                loss_p = pose_loss(pose, y, train_cfg.kappa)
-                loss = loss_p
-                if log_var is not None and train_cfg.nll_weight > 0:
-                    loss = loss + train_cfg.nll_weight * gaussian_nll(
-                        pose, log_var, y, detach=train_cfg.nll_detach)
-                if train_cfg.lr_schedule == "cosine":
-                    frac = min(1.0, (state["epoch"] + j / len(plan)) / train_cfg.epochs)
-                    for g in opt.param_groups:
-                        g["lr"] = train_cfg.lr * 0.5 * (1.0 + math.cos(math.pi * frac))
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if train_cfg.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip)
-                opt.step()
-                state["step_in_epoch"] = j + 1
-                pairs_done += len(items) * L
-                lp = float(loss_p.detach())
-                loss_avg = lp if loss_avg is None else 0.95 * loss_avg + 0.05 * lp
-                bar.set_postfix(pose_loss=f"{loss_avg:.4f}")
-                now = time.monotonic()
-                if now - t_ck > 60 * train_cfg.checkpoint_every_min:
-                    state["train_time_s"] = time0 + now - t_run0
-                    save_checkpoint(last_path, payload())
-                    t_ck = now
-                if (train_cfg.time_limit_min is not None
-                        and time0 + now - t_run0 > 60 * train_cfg.time_limit_min):
-                    stop_reason = "time limit"
-                    break
-        except KeyboardInterrupt:
-            interrupted = True
-        finally:
-            bar.close()
-        state["train_time_s"] = time0 + time.monotonic() - t_run0
-        if interrupted:
-            save_checkpoint(last_path, payload())
-            log(f"interrupted: saved {last_path} (epoch {state['epoch']}, step "
-                f"{state['step_in_epoch']}); continue with --resume")
-            raise KeyboardInterrupt
-        if stop_reason == "time limit" and state["step_in_epoch"] < len(plan):
-            save_checkpoint(last_path, payload())
-            log(f"time limit reached in epoch {state['epoch'] + 1}")
-            break
-        dt = time.monotonic() - t_ep
-        val = evaluate(model, va, train_cfg, device)
-        rec = {"epoch": state["epoch"] + 1, "train_pose_loss": loss_avg,
-               "train_pairs_per_s": pairs_done / max(dt, 1e-9), "val": val,
-               "time_s": state["train_time_s"]}
-        state["history"].append(rec)
-        state["epoch"] += 1
-        state["step_in_epoch"] = 0
-        state["epoch_rng"] = None
-        improved = val["pose_loss"] < state["best_val"]
-        if improved:
-            state["best_val"] = val["pose_loss"]
-            state["best_epoch"] = state["epoch"]
-            state["bad_epochs"] = 0
-        else:
-            state["bad_epochs"] += 1
-        log(f"epoch {state['epoch']}: train {loss_avg:.4f}, val {val['pose_loss']:.4f} "
+def _train_step(run: _Run, state: TrainState, items, L: int, flip, j: int, n_batches: int
+                ) -> torch.Tensor:
+    """One optimiser step on the batch ``items`` of ``L`` pairs; return its pose loss."""
+    cfg = run.train_cfg
+    x, y = run.tr.batch(items, L, flip=flip)
+    x = torch.from_numpy(x).to(run.device)
+    y = torch.from_numpy(y).to(run.device)
+    pose, log_var, _ = run.model(x)
+    loss_p = pose_loss(pose, y, cfg.kappa)
+    loss = loss_p
+    if log_var is not None and cfg.nll_weight > 0:
+        loss = loss + cfg.nll_weight * gaussian_nll(pose, log_var, y, detach=cfg.nll_detach)
+    if cfg.lr_schedule == "cosine":
+        frac = min(1.0, (state.epoch + j / n_batches) / cfg.epochs)
+        for g in run.opt.param_groups:
+            g["lr"] = cfg.lr * 0.5 * (1.0 + math.cos(math.pi * frac))
+    run.opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(run.model.parameters(), cfg.grad_clip)
+    run.opt.step()
+    return loss_p
+
+
+def _run_epoch(run: _Run, state: TrainState, t_run0: float, time0: float) -> _EpochOutcome:
+    """Train over the current epoch's batches (from ``state.step_in_epoch`` on).
+
+    The epoch's batches come from the RNG state at its start, so a resumed epoch replays the
+    same plan and skips the steps already done. ``last.pt`` is written every
+    ``checkpoint_every_min``; on Ctrl-C it is written and ``KeyboardInterrupt`` re-raised.
+    """
+    cfg = run.train_cfg
+    if state.epoch_rng is None:
+        state.epoch_rng = _rng_state(run.rng)
+    _set_rng_state(run.rng, state.epoch_rng)
+    plan = run.tr.epoch_batches(run.rng, batch_size=cfg.batch_size, min_len=cfg.min_len,
+                                max_len=cfg.max_len, num_pairs=cfg.pairs_per_epoch,
+                                strides=cfg.strides)
+    flips = [run.rng.random(len(items)) < (0.5 if cfg.hflip else 0.0) for items, _ in plan]
+    run.model.train()
+    t_ep = time.monotonic()
+    t_ck = time.monotonic()
+    pairs_done = 0
+    loss_avg = None
+    time_limit = False
+    bar = tqdm(range(state.step_in_epoch, len(plan)), desc=f"epoch {state.epoch + 1}",
+               disable=not run.progress, unit="batch", initial=state.step_in_epoch,
+               total=len(plan))
+    interrupted = False
+    try:
+        for j in bar:
+            items, L = plan[j]
+            loss_p = _train_step(run, state, items, L, flips[j], j, len(plan))
+            state.step_in_epoch = j + 1
+            pairs_done += len(items) * L
+            lp = float(loss_p.detach())
+            loss_avg = lp if loss_avg is None else 0.95 * loss_avg + 0.05 * lp
+            bar.set_postfix(pose_loss=f"{loss_avg:.4f}")
+            now = time.monotonic()
+            if now - t_ck > 60 * cfg.checkpoint_every_min:
+                state.train_time_s = time0 + now - t_run0
+                save_checkpoint(run.last_path, run.payload(state))
+                t_ck = now
+            if (cfg.time_limit_min is not None
+                    and time0 + now - t_run0 > 60 * cfg.time_limit_min):
+                time_limit = True
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    state.train_time_s = time0 + time.monotonic() - t_run0
+    if interrupted:
+        save_checkpoint(run.last_path, run.payload(state))
+        run.log(f"interrupted: saved {run.last_path} (epoch {state.epoch}, step "
+                f"{state.step_in_epoch}); continue with --resume")
+        raise KeyboardInterrupt
+    finished = not (time_limit and state.step_in_epoch < len(plan))
+    if not finished:
+        save_checkpoint(run.last_path, run.payload(state))
+        run.log(f"time limit reached in epoch {state.epoch + 1}")
+    return _EpochOutcome(loss_avg, pairs_done, time.monotonic() - t_ep, time_limit, finished)
+
+
+def _end_epoch(run: _Run, state: TrainState, ep: _EpochOutcome) -> bool:
+    """Validate, record the epoch, checkpoint (``best.pt`` if it improved, ``last.pt``) and
+    write ``history.json``; return True when early stopping says to stop."""
+    val = evaluate(run.model, run.va, run.train_cfg, run.device)
+    rec = {"epoch": state.epoch + 1, "train_pose_loss": ep.loss_avg,
+           "train_pairs_per_s": ep.pairs_done / max(ep.dt_s, 1e-9), "val": val,
+           "time_s": state.train_time_s}
+    state.history.append(rec)
+    state.epoch += 1
+    state.step_in_epoch = 0
+    state.epoch_rng = None
+    improved = val["pose_loss"] < state.best_val
+    if improved:
+        state.best_val = val["pose_loss"]
+        state.best_epoch = state.epoch
+        state.bad_epochs = 0
+    else:
+        state.bad_epochs += 1
+    run.log(f"epoch {state.epoch}: train {ep.loss_avg:.4f}, val {val['pose_loss']:.4f} "
             f"(rmse t {np.round(val['rmse'][:3], 4).tolist()} m, r "
             f"{np.round(np.degrees(val['rmse'][3:]), 3).tolist()} deg)"
             f"{' *' if improved else ''}, {rec['train_pairs_per_s']:.0f} pairs/s")
-        if improved:
-            save_checkpoint(best_path, payload())
-        save_checkpoint(last_path, payload())
-        (workdir / "history.json").write_text(json.dumps(state["history"], indent=1))
-        if state["bad_epochs"] >= train_cfg.patience:
+    if improved:
+        save_checkpoint(run.best_path, run.payload(state))
+    save_checkpoint(run.last_path, run.payload(state))
+    (run.workdir / "history.json").write_text(json.dumps(state.history, indent=1))
+    return state.bad_epochs >= run.train_cfg.patience
+
+
+def train(train_folders: list[PathLike], val_folders: list[PathLike], *,
+          model_cfg: ModelConfig, prep_cfg: PreprocessConfig, train_cfg: TrainConfig,
+          workdir: PathLike, out: PathLike | None = None, resume: bool = False,
+          init: PathLike | None = None, progress: bool = True,
+          log: Callable[[str], None] = print) -> dict:
+    """Train a model and return a summary dict (best epoch, validation figures, pairs/s).
+
+    ``train_folders`` / ``val_folders``: KITTI sequence folders with poses. ``workdir`` holds
+    ``last.pt`` / ``best.pt`` and ``history.json``; ``out`` receives the exported best model.
+    ``resume``: continue from ``workdir/last.pt`` (its configs are used; a different model kind
+    or image size than the checkpoint's raises :class:`VOInputError`). ``init``: start a new
+    run from the weights of this checkpoint (fine-tuning with a fresh optimiser and schedule;
+    the checkpoint's model and preprocessing configs, mean RGB and output standardisation are
+    kept, since its weights expect them); with ``resume`` it is ignored (the run continues
+    from its own ``last.pt``, which already started from those weights).
+    """
+    workdir = Path(workdir)
+    model_cfg, prep_cfg, train_cfg, ck, ck_init = _resolve_configs(
+        model_cfg, prep_cfg, train_cfg, workdir, resume, init)
+    if not train_folders:
+        raise VOInputError("train data", "no training sequences", "pass --data DIR")
+    if not val_folders:
+        raise VOInputError("validation data", "no validation sequences",
+                           "pass --val DIR (sequences of other world seeds)")
+    run, state = _set_up(train_folders, val_folders, model_cfg, prep_cfg, train_cfg, workdir,
+                         init, ck, ck_init, progress, log)
+
+    t_run0 = time.monotonic()
+    time0 = state.train_time_s
+    stop_reason = "epochs"
+    while state.epoch < train_cfg.epochs:
+        ep = _run_epoch(run, state, t_run0, time0)
+        if not ep.finished:
+            stop_reason = "time limit"
+            break
+        if _end_epoch(run, state, ep):
             stop_reason = "early stopping"
             break
-        if stop_reason == "time limit":
+        if ep.time_limit:
+            stop_reason = "time limit"
             break
-    log(f"stopped ({stop_reason}) after {state['epoch']} epochs, best epoch {state['best_epoch']} "
-        f"(val pose loss {state['best_val']:.4f})")
-    summary = {"stop_reason": stop_reason, "epochs": state["epoch"],
-               "best_epoch": state["best_epoch"], "best_val_pose_loss": state["best_val"],
-               "train_time_s": state["train_time_s"], "num_parameters": count_parameters(model)}
+    log(f"stopped ({stop_reason}) after {state.epoch} epochs, best epoch {state.best_epoch} "
+        f"(val pose loss {state.best_val:.4f})")
+    summary = {"stop_reason": stop_reason, "epochs": state.epoch,
+               "best_epoch": state.best_epoch, "best_val_pose_loss": state.best_val,
+               "train_time_s": state.train_time_s, "num_parameters": count_parameters(run.model)}
     if out is not None:
-        if not best_path.exists():
-            raise VOInputError(str(best_path), "no finished epoch to export",
+        if not run.best_path.exists():
+            raise VOInputError(str(run.best_path), "no finished epoch to export",
                                "train at least one whole epoch (raise --time-limit-min)")
-        summary.update(export(best_path, out, va, train_cfg, device))
+        summary.update(export(run.best_path, out, run.va, train_cfg, run.device))
         log(f"exported {out}")
     return summary
 

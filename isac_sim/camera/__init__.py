@@ -1,6 +1,7 @@
 """The camera twin: textured frames of the radio's world, rendered with Mitsuba 3.
 
-``render_scenario(scn)`` / ``render_sequence(world, gt, cfg, ...)`` return a
+``render_sequence(world, gt, cfg, ...)`` (and, for a whole scenario,
+:func:`isac_sim.pipeline.camera.render_scenario`) return a
 :class:`~isac_sim.camera.render.FrameSequence` (a KITTI odometry folder in the frame cache);
 ``export_sequence(seq.folder, out)`` copies it; ``read_sequence(folder)`` reads one back.
 Importing this package is cheap: Mitsuba loads only when a frame is rendered.
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 _EXPORTS = {
     "FrameRenderer": "render", "FrameSequence": "render", "render_sequence": "render",
-    "render_scenario": "render", "camera_trajectory": "render", "resolve_lighting": "render",
+    "camera_trajectory": "render", "resolve_lighting": "render",
     "PinholeCamera": "model", "camera_from_config": "model", "mount_transform": "model",
     "export_sequence": "kitti", "read_sequence": "kitti", "read_calib": "kitti",
     "write_preview": "preview",

@@ -22,41 +22,23 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..trajio import read_kitti_poses_file, write_kitti_poses_file
+from ..geometry.calib import read_calib, write_calib as _write_matrices
+from ..geometry.errors import InputError
+from ..geometry.kitti import KittiSequence, read_kitti_sequence
+from ..geometry.trajfile import write_kitti_poses_file
 from .model import PinholeCamera
-
-
-def _row(a: np.ndarray) -> str:
-    return " ".join(f"{v + 0.0:.12e}" for v in np.asarray(a, float).ravel())  # no "-0"
 
 
 def write_calib(path: Path, cam: PinholeCamera, T_body_cam: np.ndarray) -> None:
     """Write KITTI ``calib.txt`` (P0..P3 and Tr) for ``cam`` mounted at ``T_body_cam``."""
     P0, P1 = cam.projection(False), cam.projection(True)
     Tr = np.linalg.inv(T_body_cam)[:3]
-    Path(path).write_text("".join(f"{n}: {_row(P)}\n" for n, P in
-                                  (("P0", P0), ("P1", P1), ("P2", P0), ("P3", P1), ("Tr", Tr))))
-
-
-def read_calib(path: Path) -> dict[str, np.ndarray]:
-    """Return ``{name: (3, 4) matrix}`` of a KITTI ``calib.txt``."""
-    out = {}
-    for k, line in enumerate(Path(path).read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        name, _, rest = line.partition(":")
-        vals = rest.split()
-        if len(vals) != 12:
-            raise InputError(f"{path}:{k}", f"{name} has {len(vals)} numbers, want 12",
-                             "write 12 numbers (a 3x4 matrix, row-major) after the name")
-        out[name.strip()] = np.array([float(v) for v in vals]).reshape(3, 4)
-    return out
+    _write_matrices(path, {"P0": P0, "P1": P1, "P2": P0, "P3": P1, "Tr": Tr})
 
 
 def write_sequence_files(folder: Path, cam: PinholeCamera, t_s: np.ndarray,
@@ -76,43 +58,64 @@ def write_sequence_files(folder: Path, cam: PinholeCamera, t_s: np.ndarray,
 
 
 @dataclass(frozen=True, eq=False)
-class KittiSequence:
-    """A KITTI odometry folder read back: see :class:`~isac_sim.camera.render.FrameSequence`."""
+class RenderedSequence:
+    """A KITTI odometry folder written by isac-sim, read back: the
+    :class:`~isac_sim.geometry.kitti.KittiSequence` (``kitti``) plus what the camera model needs.
+    See :class:`~isac_sim.camera.render.FrameSequence`.
 
-    folder: Path
-    t_s: np.ndarray
-    T_world_cam: np.ndarray
+    ``camera`` the pinhole model (from ``calib.txt`` and ``sequence.json``); ``T_body_cam
+    (4, 4)`` the mount (from ``Tr``); ``stereo`` / ``has_depth``: ``image_3/`` / ``depth_2/``
+    are there; ``T_world_cam (N, 4, 4)`` the left camera's poses in the world (poses.txt
+    composed with ``sequence.json``'s ``T_world_cam0``; without it, KITTI's frame of the first
+    camera).
+    """
+
+    kitti: KittiSequence
     camera: PinholeCamera
     T_body_cam: np.ndarray
     stereo: bool
     has_depth: bool
-    info: dict = field(default_factory=dict)
+    T_world_cam: np.ndarray
+
+    @property
+    def folder(self) -> Path:
+        return self.kitti.folder
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Frame times ``(N,)`` [s]."""
+        return self.kitti.t_s
+
+    @property
+    def info(self) -> dict:
+        """``sequence.json`` (empty for a folder from elsewhere)."""
+        return self.kitti.info
 
 
-def read_sequence(folder: str | os.PathLike) -> KittiSequence:
+def read_sequence(folder: str | os.PathLike) -> RenderedSequence:
     """Return the sequence in a KITTI odometry folder written by isac-sim.
 
     Poses come back in the world frame when ``sequence.json`` is there, else relative to the
-    first camera (KITTI's own convention).
+    first camera (KITTI's own convention). Raises :class:`InputError` for a folder without
+    ``calib.txt``, ``times.txt`` or ``poses.txt``, or with files the readers of
+    :mod:`isac_sim.geometry` reject.
     """
     folder = Path(folder)
-    for f in ("calib.txt", "times.txt", "poses.txt"):
-        if not (folder / f).is_file():
-            raise InputError(str(folder), f"no {f}: not a KITTI odometry sequence",
-                             "pass a folder written by `isac-sim render`")
-    calib = read_calib(folder / "calib.txt")
-    t_s = np.array([float(x) for x in (folder / "times.txt").read_text().split()])
-    rel = read_kitti_poses_file(folder / "poses.txt")
-    info = {}
-    if (folder / "sequence.json").is_file():
-        info = json.loads((folder / "sequence.json").read_text())
-    T0 = np.asarray(info.get("T_world_cam0", np.eye(4)), float)
+    if not (folder / "poses.txt").is_file():
+        raise InputError(str(folder), "no poses.txt: not a KITTI odometry sequence",
+                         "pass a folder written by `isac-sim render`")
+    seq = read_kitti_sequence(folder, frames=False, require_times=True, require_calib=True)
+    calib, info = seq.calib, seq.info
+    for name in ("P0", "P1"):
+        if name not in calib:
+            raise InputError(str(folder / "calib.txt"), f"has no {name}: line",
+                             "re-render the sequence")
     P0, P1 = calib["P0"], calib["P1"]
     fx = float(P0[0, 0])
     baseline = -float(P1[0, 3]) / fx
     w, h = info.get("width"), info.get("height")
     if w is None or h is None:  # a KITTI folder from elsewhere: the first image's size
-        import cv2  # noqa: PLC0415
+        import cv2  # noqa: PLC0415 -- deferred: cv2
 
         first = next(iter(sorted((folder / "image_2").glob("*.png"))), None)
         img = cv2.imread(str(first), cv2.IMREAD_UNCHANGED) if first is not None else None
@@ -121,11 +124,8 @@ def read_sequence(folder: str | os.PathLike) -> KittiSequence:
                         float(P0[0, 2]), float(P0[1, 2]), baseline if baseline > 0 else None)
     T_body_cam = np.linalg.inv(np.vstack([calib["Tr"], [0, 0, 0, 1]])) if "Tr" in calib \
         else np.eye(4)
-    if len(t_s) != len(rel):
-        raise InputError(str(folder), f"times.txt has {len(t_s)} lines, poses.txt {len(rel)}",
-                         "re-render the sequence")
-    return KittiSequence(folder, t_s, T0[None] @ rel, cam, T_body_cam,
-                         (folder / "image_3").is_dir(), (folder / "depth_2").is_dir(), info)
+    return RenderedSequence(seq, cam, T_body_cam, (folder / "image_3").is_dir(),
+                            (folder / "depth_2").is_dir(), seq.world_poses())
 
 
 def export_sequence(src: str | os.PathLike, out: str | os.PathLike) -> Path:
@@ -144,3 +144,7 @@ def export_sequence(src: str | os.PathLike, out: str | os.PathLike) -> Path:
 
     shutil.copytree(src, out, copy_function=link, dirs_exist_ok=True)
     return out
+
+
+__all__ = ["RenderedSequence", "export_sequence", "read_calib", "read_sequence", "write_calib",
+           "write_sequence_files"]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..poses import se3
+from ..geometry import se3
 
 DEFAULT_FOV_DEG = 90.0
 

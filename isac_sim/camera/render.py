@@ -5,7 +5,9 @@ and renders a frame for any camera pose: only the sensors' ``to_world`` changes 
 which Mitsuba updates without recompiling. :func:`render_sequence` renders every camera epoch
 of a trajectory into a KITTI odometry folder in the frame cache, keyed by a hash of exactly what
 the render reads (world content, textures, camera config, resolved lighting, camera poses and
-times), written atomically (:func:`isac_sim.world.build.materialise`).
+times), as a checked cache entry (:func:`isac_sim.cache.entry`). How a frame is lit (the
+``camera.integrator`` choices) lives in :mod:`isac_sim.camera.integrators`, the sun and sky in
+:mod:`isac_sim.camera.lighting`.
 
 Determinism: every frame's sampler seed is its camera-epoch index, the films use a box filter
 (each sample lands in one pixel only) and the light calibrations are rounded; the same inputs
@@ -19,104 +21,38 @@ import json
 import os
 import time
 from dataclasses import dataclass, field
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..poses import Trajectory
+from ..cache import entry, lookup
+from ..geometry import InputError, Trajectory
+from ..llvm import use_variant
+from ..progress import progress_bar
+from .integrators import make_integrator
+from .kitti import read_sequence, write_sequence_files
+from .lighting import (LUMA, TARGET_WHITE, Lighting, SkyLight, exposure_gain,  # noqa: F401
+                       resolve_lighting, sky_emitter, sky_light, sunsky_emitter)
 from .model import PinholeCamera, camera_from_config, mount_transform, right_of
+from .textures import TEXTURE_VERSION
+from .visual import VISUAL_VERSION, assign, scene_shapes
+
+# LUMA, TARGET_WHITE, Lighting, SkyLight, resolve_lighting and sky_light live in .lighting and
+# are re-exported here for older callers
+# (benchmarks/render.py).
 
 RENDER_VERSION = 1
 """Bump when the renderer's output changes for the same inputs: part of the cache key."""
 
-TARGET_WHITE = 1.25
-"""Linear value a white horizontal surface lit by the sun and sky maps to (before
-``lighting.exposure``): road paint (albedo 0.75) lands just below saturation."""
 MAX_LANES = 1 << 23
 """Most samples one Mitsuba pass traces; more samples per pixel are rendered in passes."""
 BYTES_PER_LANE = 400
 """Upper estimate of Mitsuba's working memory per traced sample (wavefront state) [B]."""
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 BYTES_PER_PIXEL = 256
 """Films, AOVs and numpy copies of one frame per pixel [B] (10 float channels, a few times)."""
 CV_TO_MITSUBA = np.diag([-1.0, -1.0, 1.0, 1.0])
 """Mitsuba's camera looks along +z with x left and y up; OpenCV's has x right, y down."""
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """Resolved lighting of one sequence: unit ``sun_dir`` (3,) towards the sun (world ENU)."""
-
-    sky: str
-    sun_dir: tuple[float, float, float]
-    turbidity: float
-    exposure: float
-
-    def as_dict(self) -> dict:
-        return {"sky": self.sky, "sun_dir": [round(float(v), 12) for v in self.sun_dir],
-                "turbidity": round(float(self.turbidity), 12),
-                "exposure": round(float(self.exposure), 12)}
-
-
-def resolve_lighting(cfg, rng: np.random.Generator | None = None) -> Lighting:
-    """Return the sequence's lighting from a :class:`~isac_sim.scenario.LightingConfig`.
-
-    With ``cfg.variation`` the sun elevation (15-75 deg), azimuth (any), turbidity (2-6) and
-    exposure (x0.7-1.3) are drawn from ``rng`` (required then).
-    """
-    el, az, turb, expo = cfg.sun_elevation_deg, cfg.sun_azimuth_deg, cfg.turbidity, cfg.exposure
-    if cfg.variation:
-        if rng is None:
-            raise ValueError("lighting.variation needs a generator")
-        el = rng.uniform(15.0, 75.0)
-        az = rng.uniform(0.0, 360.0)
-        turb = rng.uniform(2.0, 6.0)
-        expo = expo * rng.uniform(0.7, 1.3)
-    e, a = np.radians(el), np.radians(az)
-    d = (np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e))
-    return Lighting(cfg.sky, tuple(float(v) for v in d), float(turb), float(expo))
-
-
-def _sky(light: Lighting, *, sun_scale: float = 1.0, sky_scale: float = 1.0) -> dict:
-    # Mitsuba's sunsky is z-up, like the world (measured: a sun on the x-y plane sets).
-    return {"type": "sunsky", "sun_direction": list(light.sun_dir), "turbidity": light.turbidity,
-            "sun_scale": sun_scale, "sky_scale": sky_scale}
-
-
-def _white_plane_radiance(mi, emitter: dict) -> np.ndarray:
-    """Return the RGB radiance of a white diffuse horizontal plane lit by ``emitter``."""
-    d = {"type": "scene", "light": emitter,
-         "plane": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale(1e4),
-                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [1.0] * 3}}},
-         "cam": {"type": "perspective", "fov": 20,
-                 "to_world": mi.ScalarTransform4f().look_at([0, 0, 10], [0, 0, 0], [0, 1, 0]),
-                 "film": {"type": "hdrfilm", "width": 16, "height": 16,
-                          "rfilter": {"type": "box"}},
-                 "sampler": {"type": "independent", "sample_count": 256}}}
-    img = np.array(mi.render(mi.load_dict(d), integrator=mi.load_dict({"type": "direct"}),
-                             spp=256, seed=0), float)
-    # rounded to 6 digits: float sums in Mitsuba's parallel film need not repeat to the bit
-    return np.array([float(f"{v:.6g}") for v in img[..., :3].reshape(-1, 3).mean(axis=0)])
-
-
-@dataclass(frozen=True)
-class SkyLight:
-    """The sunsky model reduced to what the ``direct`` renderer uses: the radiance [RGB] of a
-    white horizontal plane lit by the sun alone (``sun_h``) and by the sky alone (``sky_h``)."""
-
-    sun_h: np.ndarray
-    sky_h: np.ndarray
-
-
-def sky_light(mi, light: Lighting) -> SkyLight:
-    """Measure :class:`SkyLight` of ``light`` (two tiny Mitsuba renders)."""
-    if light.sky == "uniform":
-        # a fixed clear-sky split of a horizontal irradiance of 1: ~75 % sun, ~25 % blue sky
-        return SkyLight(np.array([0.80, 0.78, 0.72]) / np.pi,
-                        np.array([0.17, 0.22, 0.32]) / np.pi)
-    return SkyLight(_white_plane_radiance(mi, _sky(light, sky_scale=0.0)),
-                    _white_plane_radiance(mi, _sky(light, sun_scale=0.0)))
 
 
 def available_memory() -> int | None:
@@ -157,9 +93,6 @@ class FrameRenderer:
     """
 
     def __init__(self, world, cfg, *, texture_seed: int, lighting: Lighting):
-        from ..llvm import use_variant  # noqa: PLC0415
-        from .visual import assign, scene_shapes  # noqa: PLC0415
-
         self.cfg = cfg
         self.cam = camera_from_config(cfg)
         check_memory(self.cam, cfg.spp)
@@ -167,50 +100,27 @@ class FrameRenderer:
         self.assignment = assign(world, cfg, seed=texture_seed)
         self.lighting = lighting
         self.light = sky_light(mi, lighting)
+        self.method = make_integrator(cfg)
+        """The :class:`~isac_sim.camera.integrators.Integrator` of ``cfg.integrator``."""
         self.passes = self._passes(cfg.spp)
         sides = ("left", "right") if cfg.stereo_baseline_m else ("left",)
         d = {"type": "scene"}
         d.update(scene_shapes(mi, world, self.assignment, seed=texture_seed))
-        sun_dir = np.asarray(lighting.sun_dir)
-        if cfg.integrator == "path":
-            d["sky"] = _sky(lighting) if lighting.sky == "sunsky" else {
-                "type": "constant", "radiance": {"type": "rgb", "value": self.light.sky_h.tolist()}}
-            if lighting.sky == "uniform":
-                d["sun"] = self._sun(sun_dir)
-        elif cfg.integrator == "direct":
-            d["sun"] = self._sun(sun_dir)
+        d.update(self.method.emitters(lighting, self.light))
         # distinct initial poses: Mitsuba merges plugins whose properties are identical
         d.update({f"cam_{s}": self._sensor(self.passes[0], i) for i, s in enumerate(sides)})
         self.scene = mi.load_dict(d)
         self.params = mi.traverse(self.scene)
         self.sensors = {s.id(): s for s in self.scene.sensors()}
         # the sky seen by the camera, rendered alone (noise-free: camera rays evaluate it)
-        # (a uniform sky of radiance L lights a white horizontal plane to radiance L: sky_h)
-        sky_d = {"type": "scene", "sky": _sky(lighting) if lighting.sky == "sunsky" else {
-            "type": "constant", "radiance": {"type": "rgb", "value": self.light.sky_h.tolist()}}}
+        sky_d = {"type": "scene", "sky": sky_emitter(lighting, self.light)}
         sky_d.update({f"cam_{s}": self._sensor(1, i) for i, s in enumerate(sides)})
         self.sky_scene = mi.load_dict(sky_d)
         self.sky_params = mi.traverse(self.sky_scene)
         self.sky_sensors = {s.id(): s for s in self.sky_scene.sensors()}
-        if cfg.integrator == "path":
-            self.integrator = mi.load_dict({"type": "path", "max_depth": int(cfg.max_depth)})
-        elif cfg.integrator == "direct":
-            self.integrator = mi.load_dict({"type": "aov", "aovs": "albedo:albedo,nn:sh_normal",
-                                            "img": {"type": "direct"}})
-        else:
-            # the scene has no emitters here: the inner integrator only supplies alpha
-            self.integrator = mi.load_dict({"type": "aov", "aovs": "albedo:albedo",
-                                            "img": {"type": "direct"}})
+        self.integrator = mi.load_dict(self.method.plugin())
         self._sky_integrator = mi.load_dict({"type": "direct"})
-        white = float((self.light.sun_h + self.light.sky_h) @ LUMA)
-        self.gain = TARGET_WHITE / max(white, 1e-12) * lighting.exposure
-
-    def _sun(self, sun_dir: np.ndarray) -> dict:
-        # directional emitter: irradiance on a plane facing it; a horizontal white plane then
-        # shows sun_h = E sin(elevation) / pi
-        e = np.pi * self.light.sun_h / max(float(sun_dir[2]), 1e-6)
-        return {"type": "directional", "direction": (-sun_dir).tolist(),
-                "irradiance": {"type": "rgb", "value": e.tolist()}}
+        self.gain = exposure_gain(self.light, lighting)
 
     def _sensor(self, spp: int, index: int = 0) -> dict:
         ox, oy = self.cam.mitsuba_principal_offset()
@@ -255,20 +165,9 @@ class FrameRenderer:
             acc = img * n if acc is None else acc + img * n
         out = acc / sum(self.passes)
         alpha = out[..., 3:4]
-        if self.cfg.integrator == "direct":
-            # sun (shadow rays, noise-free) + unoccluded sky fill: albedo x sky_h x (1 + n_z)/2
-            # the normal's z, turned towards the camera (meshes may face either way)
-            albedo, n = out[..., 4:7], out[..., 7:10]
-            facing = np.sign(np.einsum("hwk,hwk->hw", n, self._ray_dirs(T))[..., None])
-            nz = -facing * n[..., 2:3]
-            rgb = out[..., :3] + albedo * self.light.sky_h[None, None, :] * (0.5 + 0.5 * nz)
-        elif self.cfg.integrator == "albedo":
-            # unlit: every surface as if it faced the whole sun and sky
-            rgb = out[..., 4:7] * (self.light.sun_h + self.light.sky_h)[None, None, :]
-        else:
-            rgb = out[..., :3]
-        if self.cfg.integrator == "path":
-            rgb = rgb.astype(np.float32)  # the path tracer sees the sky itself
+        rgb = self.method.shade(out, self.light, lambda: self._ray_dirs(T))
+        if self.method.sees_sky:
+            rgb = rgb.astype(np.float32)
         else:
             sky = np.array(self.mi.render(self.sky_scene,
                                           sensor=self.sky_sensors[f"cam_{side}"],
@@ -355,14 +254,14 @@ class FrameSequence:
 
     def image(self, k: int, *, right: bool = False) -> np.ndarray:
         """Return frame ``k`` as an RGB uint8 array ``(H, W, 3)``."""
-        import cv2  # noqa: PLC0415
+        import cv2  # noqa: PLC0415  # deferred: cv2
 
         img = cv2.imread(str(self.image_path(k, right=right)), cv2.IMREAD_COLOR)
         return img[..., ::-1].copy()
 
     def depth(self, k: int) -> np.ndarray:
         """Return frame ``k``'s z-depth ``(H, W)`` [m], NaN where nothing was hit."""
-        import cv2  # noqa: PLC0415
+        import cv2  # noqa: PLC0415  # deferred: cv2
 
         d = cv2.imread(str(self.folder / "depth_2" / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED)
         return np.where(d > 0, d / 256.0, np.nan).astype(np.float32)
@@ -405,11 +304,6 @@ def _hash_array(a: np.ndarray) -> str:
 def sequence_key(world, cfg, *, texture_seed: int, lighting: Lighting, t_s: np.ndarray,
                  T_world_cam: np.ndarray, assignment_digest: str | None = None) -> str:
     """Return the 16-hex frame-cache key: a hash of everything the render reads."""
-    from importlib.metadata import version  # noqa: PLC0415
-
-    from .textures import TEXTURE_VERSION  # noqa: PLC0415
-    from .visual import VISUAL_VERSION  # noqa: PLC0415
-
     data = {"world": world.digest, "camera": cfg.model_dump(mode="json"),
             "texture_seed": int(texture_seed), "lighting": lighting.as_dict(),
             "t_s": _hash_array(t_s), "T_world_cam": _hash_array(T_world_cam),
@@ -428,19 +322,16 @@ def render_sequence(world, gt: Trajectory, cfg, *, cache_dir: str | os.PathLike,
 
     ``gt`` is the ground-truth body trajectory; the camera samples it at ``cfg.rate_hz``.
     ``frames`` (indices into those camera epochs) renders only some of them (a preview).
-    ``rng`` draws the lighting when ``cfg.lighting.variation`` is set. The result lives in
-    ``cache_dir/frames/<key>/`` (a KITTI odometry folder); copy it with
-    :func:`isac_sim.camera.kitti.export_sequence`. With ``only_cached`` nothing is rendered:
-    None is returned on a cache miss.
+    ``rng`` draws the lighting when ``cfg.lighting.variation`` is set. The result is the cache
+    entry ``cache_dir/frames/<key>/`` (a KITTI odometry folder; :func:`isac_sim.cache.entry`:
+    checked on every use, rendered again when corrupt, ``log`` gets that one line); copy it
+    with :func:`isac_sim.camera.kitti.export_sequence`. With ``only_cached`` nothing is
+    rendered: None is returned unless a whole entry is there.
     Frame ``k``'s sampler seed is its camera-epoch index, so a frame renders the same alone
     as in the whole sequence.
     Raises InputError for a camera inside a building, a frame too large for memory or an
     unknown texture.
     """
-    from ..world.build import materialise  # noqa: PLC0415
-    from .kitti import read_sequence, write_sequence_files  # noqa: PLC0415
-    from .visual import assign  # noqa: PLC0415
-
     t_s, T = camera_trajectory(gt, cfg)
     epochs = np.arange(len(t_s)) if frames is None else np.asarray(frames, int)
     t_s, T = t_s[epochs], T[epochs]
@@ -451,10 +342,8 @@ def render_sequence(world, gt: Trajectory, cfg, *, cache_dir: str | os.PathLike,
     assignment = assign(world, cfg, seed=texture_seed)
     key = sequence_key(world, cfg, texture_seed=texture_seed, lighting=lighting, t_s=t_s,
                        T_world_cam=T, assignment_digest=assignment.digest())
-    folder = Path(cache_dir) / "frames" / key
-    hit = folder.is_dir()
-    if only_cached and not hit:
-        return None
+    if only_cached and lookup(cache_dir, "frames", key) is None:
+        return None  # no whole entry (a missing or corrupt one: entry() below would render)
 
     def write(tmp: Path) -> None:
         t0 = time.perf_counter()
@@ -469,10 +358,13 @@ def render_sequence(world, gt: Trajectory, cfg, *, cache_dir: str | os.PathLike,
                 "num_frames": int(len(t_s)), "epochs": [int(e) for e in epochs]}
         write_sequence_files(tmp, cam, t_s, T, mount_transform(cfg.mount), info=info)
 
-    if not hit and log is not None:
-        log(f"camera: rendering {len(t_s)} frames of {cam.width}x{cam.height} "
-            f"({cfg.integrator}, {cfg.spp} spp{', stereo' if cfg.stereo_baseline_m else ''})")
-    materialise(folder, write)
+    def announce_and_write(tmp: Path) -> None:
+        if log is not None:
+            log(f"camera: rendering {len(t_s)} frames of {cam.width}x{cam.height} "
+                f"({cfg.integrator}, {cfg.spp} spp{', stereo' if cfg.stereo_baseline_m else ''})")
+        write(tmp)
+
+    folder, hit = entry(cache_dir, "frames", key, announce_and_write, log=log)
     seq = read_sequence(folder)
     return FrameSequence(folder=seq.folder, t_s=seq.t_s, T_world_cam=seq.T_world_cam,
                          camera=seq.camera, T_body_cam=seq.T_body_cam, stereo=seq.stereo,
@@ -483,16 +375,14 @@ def _render_into(folder: Path, r: FrameRenderer, T: np.ndarray, epochs: np.ndarr
                  progress: bool) -> list[float]:
     """Render every pose of ``T`` into ``folder``; return each frame's wall time [s] (the
     first one includes Mitsuba's kernel compilation)."""
-    import cv2  # noqa: PLC0415
-    from tqdm import tqdm  # noqa: PLC0415
+    import cv2  # noqa: PLC0415  # deferred: cv2
 
     stereo = bool(r.cfg.stereo_baseline_m)
     dirs = ["image_2"] + (["image_3"] if stereo else []) + (["depth_2"] if r.cfg.depth else [])
     for d in dirs:
         (folder / d).mkdir()
     times = []
-    for k in tqdm(range(len(T)), desc="rendering", unit="frame", disable=not progress,
-                  leave=False):
+    for k in progress_bar(range(len(T)), desc="rendering", unit="frame", enabled=progress):
         t0 = time.perf_counter()
         img = r.render_rgb8(T[k], seed=2 * int(epochs[k]))
         cv2.imwrite(str(folder / "image_2" / f"{k:06d}.png"), img[..., ::-1])
@@ -513,34 +403,3 @@ def scenario_texture_seed(scn) -> int:
         return int(scn.camera.texture_seed)
     s = getattr(scn.scene, "seed", None)
     return int(s if s is not None else scn.seed)
-
-
-def render_scenario(scn, *, cache_dir: str | os.PathLike | None = None,
-                    frames: np.ndarray | None = None, progress: bool = True,
-                    log=None, world=None, gt: Trajectory | None = None,
-                    only_cached: bool = False) -> FrameSequence | None:
-    """Return the frames of scenario ``scn`` (its world and ground-truth trajectory, built as
-    ``isac-sim run`` builds them; pass ``world``/``gt`` to reuse ones already made).
-
-    ``cache_dir`` defaults to the scenario's (``output.cache_dir`` or ``output.dir/.cache``).
-    Raises InputError when the scenario has no ``camera`` section.
-    """
-    from ..run import stage_rng  # noqa: PLC0415
-    from ..trajectory import make_trajectory  # noqa: PLC0415
-    from ..world import build_world  # noqa: PLC0415
-
-    if scn.camera is None:
-        raise InputError("camera", "the scenario has no camera section",
-                         "add `camera: {}` (defaults) or see docs/camera.md")
-    if cache_dir is None:
-        cache_dir = (Path(scn.output.cache_dir) if scn.output.cache_dir
-                     else Path(scn.output.dir) / ".cache")
-    if world is None:
-        seed = scn.scene.seed if getattr(scn.scene, "seed", None) is not None else scn.seed
-        world = build_world(scn.scene, seed=seed, cache_dir=Path(cache_dir))
-    if gt is None:
-        gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
-    return render_sequence(world, gt, scn.camera, cache_dir=cache_dir,
-                           texture_seed=scenario_texture_seed(scn),
-                           rng=stage_rng(scn.seed, "camera"), frames=frames,
-                           progress=progress, log=log, only_cached=only_cached)

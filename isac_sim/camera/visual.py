@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..geometry import InputError
 from . import textures as tx
 from .names import FALLBACK_TEXTURE, KIND_TEXTURES, MATERIAL_TEXTURES, TEXTURE_NAMES
 

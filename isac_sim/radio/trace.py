@@ -14,24 +14,29 @@ material parameters -- not bandwidth, power, noise or anything downstream.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
-import os
 import re
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.spatial.transform import Rotation
 
-from ..errors import InputError
-from ..poses import Trajectory, sionna_rotation
+from ..cache import entry
+from ..geometry import Trajectory, sionna_rotation
+from ..llvm import use_variant
+from ..progress import progress_bar
+from ..world.materials import material_at
 from .measurements import SPEED_OF_LIGHT
 from .models import unit_vector
 
 TRACE_FORMAT_VERSION = 1
+PATHS_FILE = "paths.parquet"
+"""The table's file in its cache entry."""
 
 
 @dataclass(frozen=True)
@@ -67,8 +72,6 @@ def bs_rotation(bs) -> np.ndarray:
 
 
 def _orientation(R: np.ndarray) -> tuple[float, float, float]:
-    from scipy.spatial.transform import Rotation  # noqa: PLC0415
-
     a, b, c = Rotation.from_matrix(R).as_euler("ZYX")
     return float(a), float(b), float(c)
 
@@ -88,8 +91,6 @@ def _file_digest(xml_path: Path) -> str:
 
 def resolve_materials(names, frequency_hz: float, overrides: dict) -> dict:
     """Return ``{name: {relative_permittivity, conductivity_s_per_m, source}}`` at the carrier."""
-    from ..world.materials import material_at  # noqa: PLC0415
-
     out = {}
     for name in sorted(names):
         if name in overrides:
@@ -125,7 +126,7 @@ def trace_key(world_digest: str, radio, ue: Trajectory, materials: dict) -> str:
 
 
 def _planar_array(arr):
-    from sionna.rt import PlanarArray  # noqa: PLC0415
+    from sionna.rt import PlanarArray  # noqa: PLC0415  # deferred: sionna
 
     pol = {"cross": "cross", "VH": "VH", "V": "V", "H": "H"}[arr.polarization]
     return PlanarArray(num_rows=arr.rows, num_cols=arr.cols,
@@ -148,10 +149,8 @@ def element_positions_m(arr, wavelength_m: float, R: np.ndarray) -> np.ndarray:
 
 def load_radio_scene(world, materials: dict, frequency_hz: float):
     """Return a Sionna scene of ``world`` with isac-sim's radio materials at the carrier."""
-    from ..llvm import use_variant  # noqa: PLC0415
-
     use_variant("radio")
-    from sionna.rt import RadioMaterial, load_scene  # noqa: PLC0415
+    from sionna.rt import RadioMaterial, load_scene  # noqa: PLC0415  # deferred: sionna
 
     scene = load_scene(str(world.xml_path), merge_shapes=True)
     # Replace every ITU material (keyed by its ITU type, whatever its id) by one driven by our
@@ -175,37 +174,45 @@ def load_radio_scene(world, materials: dict, frequency_hz: float):
 
 
 def trace(world, radio, ue: Trajectory, *, cache_dir: Path | None = None,
-          progress: bool = True, world_digest: str | None = None) -> tuple[PathTable, dict]:
+          progress: bool = True, world_digest: str | None = None, materials: dict | None = None,
+          log=None) -> tuple[PathTable, dict]:
     """Return the :class:`PathTable` of every (epoch, BS) link and trace statistics.
 
-    ``ue`` holds the UE poses at the radio epochs. Results are cached under
-    ``cache_dir/traces/<key>.parquet`` when ``cache_dir`` is given.
+    ``ue`` holds the UE poses at the radio epochs; ``materials`` the world's radio materials
+    at the carrier as :func:`resolve_materials` returns them (resolved here when None).
+    With ``cache_dir`` the table is the cache
+    entry ``cache_dir/traces/<key>/paths.parquet`` (:func:`isac_sim.cache.entry`: checked on
+    every use, traced again when corrupt; ``log`` gets that one line).
     """
     names = [b.name for b in radio.base_stations]
     bs_pos = np.array([b.position for b in radio.base_stations], float)
     bs_rot = np.stack([bs_rotation(b) for b in radio.base_stations])
-    materials = resolve_materials(world.radio_materials(), radio.frequency_hz, radio.materials)
+    if materials is None:
+        materials = resolve_materials(world.radio_materials(), radio.frequency_hz,
+                                      radio.materials)
     wd = world_digest or _file_digest(Path(world.xml_path))
     key = trace_key(wd, radio, ue, materials)
     meta = dict(t_s=ue.t_s, ue_pos_m=ue.pos_m, ue_rot=ue.T_world_body[:, :3, :3],
                 bs_names=tuple(names), bs_pos_m=bs_pos, bs_rot=bs_rot,
                 frequency_hz=float(radio.frequency_hz), materials=materials)
     stats = dict(key=key, cache_hit=False, solver_calls=0, trace_s=0.0)
-    path = Path(cache_dir) / "traces" / f"{key}.parquet" if cache_dir else None
-    if path is not None and path.is_file():
-        stats["cache_hit"] = True
-        return PathTable(paths=pd.read_parquet(path), **meta), stats
+    traced = {}
 
-    t0 = time.perf_counter()
-    df, calls = _trace_all(world, radio, ue, bs_pos, bs_rot, materials, progress)
-    stats.update(solver_calls=calls, trace_s=time.perf_counter() - t0)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # atomic: concurrent sweep workers may trace the same key
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
+    def run() -> pd.DataFrame:
+        t0 = time.perf_counter()
+        df, calls = _trace_all(world, radio, ue, bs_pos, bs_rot, materials, progress)
+        stats.update(solver_calls=calls, trace_s=time.perf_counter() - t0)
+        traced["df"] = df
+        return df
+
+    if cache_dir is None:
+        return PathTable(paths=run(), **meta), stats
+    with contextlib.suppress(OSError):  # an entry of isac-sim before the checked cache
+        (Path(cache_dir) / "traces" / f"{key}.parquet").unlink()
+    folder, hit = entry(cache_dir, "traces", key,
+                        lambda tmp: run().to_parquet(tmp / PATHS_FILE, index=False), log=log)
+    stats["cache_hit"] = hit
+    df = traced["df"] if "df" in traced else pd.read_parquet(folder / PATHS_FILE)
     return PathTable(paths=df, **meta), stats
 
 
@@ -217,8 +224,7 @@ def _chunks(n: int, max_per_call: int) -> list[np.ndarray]:
 
 
 def _trace_all(world, radio, ue: Trajectory, bs_pos, bs_rot, materials, progress):
-    from sionna.rt import PathSolver, Receiver, Transmitter  # noqa: PLC0415
-    from tqdm.auto import tqdm  # noqa: PLC0415
+    from sionna.rt import PathSolver, Receiver, Transmitter  # noqa: PLC0415  # deferred: sionna
 
     scene = load_radio_scene(world, materials, radio.frequency_hz)
     wavelength = SPEED_OF_LIGHT / radio.frequency_hz
@@ -233,8 +239,8 @@ def _trace_all(world, radio, ue: Trajectory, bs_pos, bs_rot, materials, progress
     scene.add(rxs)
     frames = []
     calls = 0
-    bar = tqdm(total=E * len(radio.base_stations), desc="ray tracing", unit="link",
-               disable=not progress, leave=False)
+    bar = progress_bar(total=E * len(radio.base_stations), desc="ray tracing", unit="link",
+                       enabled=progress)
     for b, bs in enumerate(radio.base_stations):
         scene.tx_array = _planar_array(bs.array)
         tx = Transmitter(f"bs-{bs.name}", position=[float(v) for v in bs.position],

@@ -20,35 +20,35 @@ from __future__ import annotations
 
 def load_sweep(path, overrides=None):
     """See :func:`isac_sim.sweep.schema.load_sweep`."""
-    from .schema import load_sweep as f  # noqa: PLC0415
+    from .schema import load_sweep as f  # noqa: PLC0415  # deferred: numpy (see above)
 
     return f(path, overrides)
 
 
 def run_sweep(sweep, **kwargs):
     """See :func:`isac_sim.sweep.runner.run_sweep`."""
-    from .runner import run_sweep as f  # noqa: PLC0415
+    from .runner import run_sweep as f  # noqa: PLC0415  # deferred: numpy, pandas (see above)
 
     return f(sweep, **kwargs)
 
 
 def write_report(sweep_dir):
     """See :func:`isac_sim.sweep.aggregate.write_report`."""
-    from .aggregate import write_report as f  # noqa: PLC0415
+    from .aggregate import write_report as f  # noqa: PLC0415  # deferred: numpy, pandas (see above)
 
     return f(sweep_dir)
 
 
 def read_summary(sweep_dir):
     """See :func:`isac_sim.sweep.summary.read_summary`."""
-    from .summary import read_summary as f  # noqa: PLC0415
+    from .summary import read_summary as f  # noqa: PLC0415  # deferred: numpy, pandas (see above)
 
     return f(sweep_dir)
 
 
 def plan_runs(sweep, sweep_dir):
     """See :func:`isac_sim.sweep.grid.plan_runs`."""
-    from .grid import plan_runs as f  # noqa: PLC0415
+    from .grid import plan_runs as f  # noqa: PLC0415  # deferred: numpy (see above)
 
     return f(sweep, sweep_dir)
 

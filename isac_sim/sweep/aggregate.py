@@ -1,14 +1,33 @@
 """Aggregates of a sweep over its seeds (``isac-sim report SWEEP_DIR``).
 
-Per grid point and metric: the number of finished seeds ``n``, the mean with a Student-t
-confidence interval, the median and the 90th percentile with percentile-bootstrap intervals
-(scipy.stats.bootstrap, seeded per grid point so reports are reproducible), and the standard
-deviation. Written as ``aggregate.parquet``/``.csv`` (long format: one row per grid point and
-metric), ``report.md`` (one Markdown table per metric, failed runs, figures), line plots of a
-metric against one axis with one line per value of another (``plots/line_*.png``) and, per
-estimator, the CDF of the per-epoch position errors of every grid point pooled over its seeds
-(``plots/cdf_*.png``, data in ``errors.parquet``; unaligned errors, from the run folders'
-trajectory files).
+Per grid point and metric: the number of finished seeds ``n``, the mean, the median and the
+90th percentile with confidence intervals, and the standard deviation. Written as
+``aggregate.parquet``/``.csv`` (long format: one row per grid point and metric), ``report.md``
+(one Markdown table per metric, failed runs, figures), line plots of a metric against one axis
+with one line per value of another (``plots/line_*.png``) and, per estimator, the CDF of the
+per-epoch position errors of every grid point pooled over its seeds (``plots/cdf_*.png``, data
+in ``errors.parquet``; unaligned errors, from the run folders' trajectory files).
+
+Intervals respect the metric's support (:func:`metric_support`, from its name):
+
+- **positive** metrics (errors and their percentiles ``*_m``, ATE, ``*_pct``, ``*_deg*``, NEES,
+  NIS, durations, counts): a mean's interval is computed on the log scale, the modified Cox
+  interval for the mean of a lognormal,
+  ``exp(ybar + s^2/2 +- t_{n-1} sqrt(s^2/n + s^4/(2(n-1))))`` with ``y = log x`` (positive,
+  right-skewed like the data, close to nominal coverage from 2 seeds on: a Student-t interval
+  of a 4-seed p90 once went from -7 m to 209 m); with a zero among the values (log undefined)
+  or a sample mean outside that interval (the lognormal model does not fit, e.g. one diverged
+  seed) the percentile bootstrap of the mean is used instead (within the values' range, so
+  positive; it is too narrow for very few seeds: with 2 it is their range);
+- **shares** in [0, 1] (``*availability``, ``*share``, ``*_rate``, ``*_inside95``,
+  ``*precision``, ``*recall``): the Student-t interval of the mean intersected with [0, 1]
+  (which keeps its coverage);
+- anything else (**real**): the Student-t interval of the mean.
+
+A metric whose values leave its support (a negative "positive" one) is treated as real. The
+median and the 90th percentile get percentile-bootstrap intervals (``scipy.stats.bootstrap``,
+seeded per grid point and metric so reports are reproducible), which lie within the values'
+range and so respect any support. The method used for each mean is the ``mean_ci`` column.
 """
 
 from __future__ import annotations
@@ -21,8 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .storage import read_manifest, runs_dir
+from ..geometry import InputError, read_trajectory
+from ..metrics import position_errors
+from .schema import SweepConfig
+from .storage import read_manifest, runs_dir, write_text_atomic
 from .summary import EXEC_PREFIX, metric_columns, write_summary
 
 STATS = ("mean", "median", "p90")
@@ -45,6 +66,75 @@ def t_interval(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
     m = float(np.mean(x))
     half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * np.std(x, ddof=1) / math.sqrt(n))
     return m - half, m + half
+
+
+#: Name patterns (shell style, on the full column name) of metrics in [0, 1], checked first.
+UNIT_PATTERNS = ("*availability", "*share", "*_rate", "*inside95", "*precision", "*recall")
+#: Name patterns of positive metrics (errors, their percentiles, NEES/NIS, durations, counts).
+POSITIVE_PATTERNS = ("*_m", "*_m2", "*_pct", "*_deg", "*_deg_per_100m", "*_rad", "*_s",
+                     "*nees*", "*nis*", "*epochs", "*num_*", "*n_segments", "*resets",
+                     "*failed_steps", "*measurements", "*.tp", "*.fp", "*.tn", "*.fn")
+
+
+def metric_support(name: str) -> str:
+    """Return the support of metric ``name``: ``"unit"`` ([0, 1]), ``"positive"`` ([0, inf))
+    or ``"real"`` (see :data:`UNIT_PATTERNS`, :data:`POSITIVE_PATTERNS`)."""
+    if any(fnmatch.fnmatchcase(name, p) for p in UNIT_PATTERNS):
+        return "unit"
+    if any(fnmatch.fnmatchcase(name, p) for p in POSITIVE_PATTERNS):
+        return "positive"
+    return "real"
+
+
+def log_mean_interval(x: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """Return the modified Cox interval of the mean of positive ``x`` under a lognormal model:
+    ``exp(ybar + s^2/2 -+ t_{n-1} sqrt(s^2/n + s^4/(2 (n-1))))``, ``y = log x`` (NaN for
+    fewer than 2 values or a value <= 0).
+
+    Olsson (2005), J. Stat. Educ. 13(1): "Confidence intervals for the mean of a log-normal
+    distribution"; close to nominal coverage already for small ``n``.
+    """
+    from scipy import stats  # noqa: PLC0415
+
+    x = np.asarray(x, float)
+    n = len(x)
+    if n < 2 or not np.all(x > 0):
+        return math.nan, math.nan
+    if np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    y = np.log(x)
+    ybar, s2 = float(np.mean(y)), float(np.var(y, ddof=1))
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * math.sqrt(s2 / n +
+                                                                        s2 * s2 / (2 * (n - 1)))
+    c = ybar + s2 / 2
+    # beyond exp's range (two seeds decades apart) the upper end is unbounded
+    return math.exp(c - half), math.exp(c + half) if c + half < 709.0 else math.inf
+
+
+def mean_interval(x: np.ndarray, support: str, confidence: float, n_resamples: int,
+                  rng: np.random.Generator) -> tuple[float, float, str]:
+    """Return ``(lo, hi, method)``: the confidence interval of the mean of ``x`` that respects
+    ``support`` (see the module docstring) and the name of the method used (``t``,
+    ``t, clipped to [0, 1]``, ``log-t (Cox)``, ``bootstrap``); NaN for fewer than 2 values.
+
+    ``rng`` is drawn from only by the bootstrap fallback of a positive metric.
+    """
+    x = np.asarray(x, float)
+    if len(x) >= 2 and np.all(x == x[0]):
+        m = float(np.mean(x))
+        return m, m, "none (all values equal)"
+    if support == "positive" and np.all(x >= 0):
+        lo, hi = log_mean_interval(x, confidence)
+        m = float(np.mean(x))
+        if math.isfinite(lo) and lo <= m <= hi:
+            return lo, hi, "log-t (Cox)"
+        if len(x) >= 2:   # a zero among them, or a sample the lognormal model does not fit
+            lo, hi = bootstrap_interval(x, np.mean, confidence, n_resamples, rng)
+            return lo, hi, "bootstrap"
+    lo, hi = t_interval(x, confidence)
+    if support == "unit" and np.all((x >= 0) & (x <= 1)) and len(x) >= 2:
+        return max(lo, 0.0), min(hi, 1.0), "t, clipped to [0, 1]"
+    return lo, hi, "t"
 
 
 def _p90(x, axis=-1):
@@ -84,11 +174,14 @@ def aggregate(summary, axis_keys: list[str], metrics: list[str], *, confidence: 
 
     Columns: ``point``, the axis keys, ``metric``, ``n`` (seeds with a finite value),
     ``n_failed`` (runs of the point that failed), ``mean``, ``mean_lo``, ``mean_hi``, ``median``,
-    ``median_lo``, ``median_hi``, ``p90``, ``p90_lo``, ``p90_hi``, ``std``.
+    ``median_lo``, ``median_hi``, ``p90``, ``p90_lo``, ``p90_hi``, ``std``, ``mean_ci`` (the
+    method of the mean's interval, :func:`mean_interval`; None below 2 seeds). Intervals respect
+    each metric's :func:`metric_support`.
     """
     import pandas as pd  # noqa: PLC0415
 
     rows = []
+    supports = {m: metric_support(m) for m in metrics}
     for point, g in summary.groupby("point", sort=True):
         ok = g[g["status"] == "ok"]
         first = g.iloc[0]
@@ -99,16 +192,21 @@ def aggregate(summary, axis_keys: list[str], metrics: list[str], *, confidence: 
             row = dict(point=int(point), **{k: first[k] for k in axis_keys}, metric=m,
                        n=len(x), n_failed=int((g["status"] == "failed").sum()))
             if len(x):
-                lo, hi = t_interval(x, confidence)
+                # the mean's bootstrap fallback has its own stream: the median's and the p90's
+                # draws do not depend on the mean's method
+                mean_rng = np.random.default_rng(np.random.SeedSequence(
+                    0, spawn_key=(int(point), j, 1)))
+                lo, hi, how = mean_interval(x, supports[m], confidence, n_resamples, mean_rng)
                 mlo, mhi = bootstrap_interval(x, np.median, confidence, n_resamples, rng)
                 plo, phi = bootstrap_interval(x, _p90, confidence, n_resamples, rng)
                 row.update(mean=float(np.mean(x)), mean_lo=lo, mean_hi=hi,
                            median=float(np.median(x)), median_lo=mlo, median_hi=mhi,
                            p90=float(np.percentile(x, 90.0)), p90_lo=plo, p90_hi=phi,
-                           std=float(np.std(x, ddof=1)) if len(x) > 1 else math.nan)
+                           std=float(np.std(x, ddof=1)) if len(x) > 1 else math.nan,
+                           mean_ci=how if len(x) > 1 else None)
             rows.append(row)
     cols = ["point", *axis_keys, "metric", "n", "n_failed", "mean", "mean_lo", "mean_hi",
-            "median", "median_lo", "median_hi", "p90", "p90_lo", "p90_hi", "std"]
+            "median", "median_lo", "median_hi", "p90", "p90_lo", "p90_hi", "std", "mean_ci"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -119,9 +217,6 @@ def run_errors(run_dir: Path) -> dict[str, np.ndarray]:
     Every ``<estimator>.tum`` next to ``ground_truth.tum`` counts; errors are unaligned
     position errors at the estimate's epochs (ground truth interpolated), as in metrics.json.
     """
-    from ..metrics import position_errors  # noqa: PLC0415
-    from ..trajio import read_trajectory  # noqa: PLC0415
-
     gt_path = run_dir / "ground_truth.tum"
     if not gt_path.is_file():
         return {}
@@ -201,6 +296,7 @@ def plot_lines(agg, *, metric: str, x: str, hue: str | None, stat: str, groups: 
         num = _numeric(xs_all)
         pos = {v: i for i, v in enumerate(xs_all)}
         lines = f.groupby(hue, sort=False, dropna=False) if hue else [(None, f)]
+        ys, his = [], []
         for hval, h in lines:
             h = h.sort_values(x) if num else h
             xs = h[x].to_numpy(float) if num else np.array([pos[v] for v in h[x]], float)
@@ -210,10 +306,23 @@ def plot_lines(agg, *, metric: str, x: str, hue: str | None, stat: str, groups: 
                              hi - y, 0)])
             ax.errorbar(xs, y, yerr=np.maximum(err, 0), marker="o", capsize=3,
                         label=None if hue is None else f"{hue} = {_fmt(hval)}")
+            ys.append(y)
+            his.append(hi)
         if not num:
             ax.set_xticks(range(len(xs_all)), [_fmt(v) for v in xs_all])
         elif logx or (logx is None and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20):
             ax.set_xscale("log")
+        y_all = np.concatenate(ys)
+        y_all = y_all[np.isfinite(y_all)]
+        if metric_support(metric) == "positive" and len(y_all) and y_all.min() > 0:
+            # positive metrics on a log axis; intervals of a few seeds can span decades: the
+            # axis keeps to a factor 100 around the values and cuts longer bars
+            ax.set_yscale("log")
+            hi_all = np.concatenate(his)
+            hi_all = hi_all[np.isfinite(hi_all)]
+            top = max(hi_all.max(), y_all.max()) if hi_all.size else y_all.max()
+            ax.set_ylim(max(ax.get_ylim()[0], y_all.min() / 100.0),
+                        min(top * 1.2, y_all.max() * 100.0))
         ax.set_xlabel(x)
         ax.set_ylabel(f"{stat} of {metric}")
         title = f"{stat} over seeds, {int(round(confidence * 100))} % CI"
@@ -275,6 +384,8 @@ def plot_cdfs(errors, summary, axis_keys: list[str], folder: Path, max_plots: in
 def _ci(v, lo, hi) -> str:
     if not math.isfinite(v):
         return "-"
+    if math.isfinite(lo) and hi == math.inf:
+        return f"{_fmt(v)} [{_fmt(lo)}, inf]"
     if not (math.isfinite(lo) and math.isfinite(hi)):
         return _fmt(v)
     return f"{_fmt(v)} [{_fmt(lo)}, {_fmt(hi)}]"
@@ -286,6 +397,9 @@ def markdown_tables(agg, axis_keys: list[str], confidence: float) -> str:
     out = []
     for m, a in agg.groupby("metric", sort=False):
         out.append(f"### {m}\n")
+        how = list(dict.fromkeys(v for v in a.get("mean_ci", []) if isinstance(v, str)))
+        if how:
+            out.append(f"Interval of the mean: {'; '.join(how)}.\n")
         head = [*axis_keys, "n", f"mean [{pct} CI]", f"median [{pct} CI]", f"p90 [{pct} CI]"]
         out.append("| " + " | ".join(head) + " |")
         out.append("|" + "---|" * len(axis_keys) + "---:|" * 4)
@@ -302,9 +416,6 @@ def markdown_tables(agg, axis_keys: list[str], confidence: float) -> str:
 def write_report(sweep_dir: str | Path) -> Path:
     """Rebuild the summary from the run folders and write the aggregates, plots and report.md
     of a sweep folder; return the path of report.md."""
-    from .schema import SweepConfig  # noqa: PLC0415
-    from .storage import write_text_atomic  # noqa: PLC0415
-
     sweep_dir = Path(sweep_dir)
     man = read_manifest(sweep_dir)
     cfg = SweepConfig.model_validate(man["config"])
@@ -361,10 +472,19 @@ def write_report(sweep_dir: str | Path) -> Path:
     lines.append(f"Seeds: {', '.join(map(str, man['seeds']))}.")
     if wall is not None and wall.notna().any():
         lines.append(f"Run wall time: median {wall.median():.1f} s, total {wall.sum():.0f} s.")
-    lines += ["", f"Statistics over the seeds of each grid point (finished runs only): mean with "
-              f"a Student-t {rep.confidence * 100:g} % confidence interval; median and 90th "
-              f"percentile with percentile-bootstrap intervals ({rep.bootstrap_resamples} "
-              "resamples). Fewer than 2 seeds give no interval.", "",
+    lines += ["", f"Statistics over the seeds of each grid point (finished runs only), with "
+              f"{rep.confidence * 100:g} % confidence intervals that respect each metric's "
+              "range. Mean of a positive metric (errors, ATE, percentiles, NEES): an interval on "
+              "the log scale (the modified Cox interval for the mean of a lognormal: positive "
+              "and skewed like the data), or the percentile bootstrap of the mean where a value "
+              "is zero or the lognormal model does not fit; mean of a share in [0, 1] "
+              "(availability, shares, rates): the Student-t interval cut to [0, 1]; any other "
+              "mean: the Student-t interval. Median and 90th percentile: percentile-bootstrap "
+              f"intervals ({rep.bootstrap_resamples} resamples, seeded), within the values' "
+              "range. Few seeds give wide intervals: with 2 seeds a factor of ten apart, the "
+              "mean's 95 % interval spans many decades (one degree of freedom), while the "
+              "bootstrap ones are just the two values' range (too narrow). Fewer than 2 seeds "
+              "give no interval.", "",
               "## Metrics", "", markdown_tables(agg, axis_keys, rep.confidence)]
     failed = summary[summary["status"] == "failed"]
     if len(failed):

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
-from ..errors import InputError
+from ..geometry import InputError
+from ..metrics import format_metrics_table
+from .grid import plan_runs
+from .schema import load_sweep
 
 
 def _positive(s: str) -> int:
-    import argparse  # noqa: PLC0415
-
     try:
         v = int(s)
     except ValueError:
@@ -21,7 +23,7 @@ def _positive(s: str) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .runner import run_sweep  # noqa: PLC0415
+    from .runner import run_sweep  # noqa: PLC0415  # deferred: pandas, scipy
 
     if args.dry_run:
         return _dry_run(args)
@@ -38,9 +40,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _dry_run(args) -> int:
-    from .grid import plan_runs  # noqa: PLC0415
-    from .runner import default_out  # noqa: PLC0415
-    from .schema import load_sweep  # noqa: PLC0415
+    from .runner import default_out  # noqa: PLC0415  # deferred: pandas, scipy
 
     sw = load_sweep(args.sweep, args.set or None)
     out = Path(args.out) if args.out else default_out(sw)
@@ -60,7 +60,7 @@ def _dry_run(args) -> int:
 def _cmd_report(args) -> int:
     d = Path(args.dir)
     if (d / "manifest.json").is_file():
-        from .aggregate import write_report  # noqa: PLC0415
+        from .aggregate import write_report  # noqa: PLC0415  # deferred: pandas, scipy
 
         rep = write_report(d)
         if args.print:
@@ -69,8 +69,6 @@ def _cmd_report(args) -> int:
             print(f"report: {rep}")
         return 0
     if (d / "metrics.json").is_file():
-        from ..metrics import format_metrics_table  # noqa: PLC0415
-
         m = json.loads((d / "metrics.json").read_text())
         def scored(v) -> bool:  # an estimator block, not e.g. the nested gating statistics
             return isinstance(v, dict) and any(isinstance(x, (int, float)) and not

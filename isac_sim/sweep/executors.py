@@ -22,7 +22,8 @@ import uuid
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from ..errors import InputError
+from ..geometry import InputError
+from .storage import write_failure
 from .worker import init_local_worker, probe, run_task
 
 
@@ -32,8 +33,6 @@ def default_threads(workers: int) -> int:
 
 
 def _crash_record(task: dict, why: str) -> dict:
-    from .storage import write_failure  # noqa: PLC0415
-
     write_failure(task["run_dir"], error=why, traceback=why + "\n", scenario=task["scenario"],
                   wall_s=None, where="(worker lost)")
     return dict(run_id=task["run_id"], status="failed", error=why, wall_s=None,

@@ -19,7 +19,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import InputError
+from ..geometry import InputError
 from ..scenario import Scenario, _input_error, _loc, _set_dotted
 from .schema import Sweep
 
@@ -150,7 +150,7 @@ def plan_runs(sweep: Sweep, sweep_dir: str | Path) -> list[RunSpec]:
 
     All runs share one cache folder for traces, worlds and renders: the base scenario's
     ``output.cache_dir`` when it sets one, else ``<sweep_dir>/cache``. Raises
-    :class:`~isac_sim.errors.InputError` for a bad axis key or value (naming the axis), or when
+    :class:`~isac_sim.geometry.InputError` for a bad axis key or value (naming the axis), or when
     two grid points would run the same scenario.
     """
     sweep_dir = Path(sweep_dir).resolve()

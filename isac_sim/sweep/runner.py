@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import InputError
+from tqdm.auto import tqdm
+
+from ..geometry import InputError
+from ..pipeline.writer import provenance
+from .aggregate import write_report
+from .executors import DaskExecutor, LocalExecutor
 from .grid import RunSpec, plan_runs
 from .schema import Sweep, load_sweep
 from .storage import (MANIFEST, MANIFEST_FORMAT, clean_temporaries, read_manifest, run_status,
                       runs_dir, sweep_lock, write_manifest, write_text_atomic)
+from .summary import write_summary
 
 
 @dataclass
@@ -37,8 +45,6 @@ def default_out(sweep: Sweep) -> Path:
 
 
 def _manifest(sweep: Sweep, runs: list[RunSpec], executor: str, old: dict | None) -> dict:
-    from ..run import provenance  # noqa: PLC0415
-
     now = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return dict(
         format=MANIFEST_FORMAT, name=sweep.name,
@@ -76,8 +82,6 @@ def make_executor(*, workers: int | None, dask: str | None, out: Path,
                   threads: int | None = None, max_runs_per_worker: int | None = None,
                   memory_limit: str | None = None):
     """Return the executor asked for: Dask when ``dask`` is given, else local processes."""
-    from .executors import DaskExecutor, LocalExecutor  # noqa: PLC0415
-
     if dask is not None and workers is not None and dask != "local":
         raise InputError("--workers", "given together with --dask ADDRESS",
                          "the cluster's workers do the work: drop --workers, or use --dask local")
@@ -86,8 +90,6 @@ def make_executor(*, workers: int | None, dask: str | None, out: Path,
     if dask is not None:
         return DaskExecutor(dask, out, workers=workers, threads=threads,
                             memory_limit=memory_limit)
-    import os  # noqa: PLC0415
-
     return LocalExecutor(workers if workers is not None else max(1, os.cpu_count() or 1),
                          threads=threads, max_runs_per_worker=max_runs_per_worker)
 
@@ -136,10 +138,6 @@ def run_sweep(sweep: Sweep | str | Path, *, out: str | Path | None = None,
 
 
 def _run(sweep, runs, out, old, executor, retry_failed, report, progress, log, t_start):
-    from tqdm.auto import tqdm  # noqa: PLC0415
-
-    from .summary import write_summary  # noqa: PLC0415
-
     if sweep.path is not None:
         write_text_atomic(out / "sweep.yaml", sweep.path.read_text())
     write_manifest(out, _manifest(sweep, runs, executor.describe(), old))
@@ -173,8 +171,6 @@ def _run(sweep, runs, out, old, executor, retry_failed, report, progress, log, t
         executor.abort()
         write_summary(out)
         finished = sum(run_status(rd / r.run_id) != "pending" for r in runs)
-        import sys  # noqa: PLC0415
-
         # always said (also with --quiet): it is the one line that tells how to go on
         print(f"interrupted: {finished} of {len(runs)} runs are finished and kept in {out}; "
               f"continue with: isac-sim sweep {sweep.path or '<sweep.yaml>'} --out {out} "
@@ -193,8 +189,6 @@ def _run(sweep, runs, out, old, executor, retry_failed, report, progress, log, t
             f"{', ' if sweep.axis_keys else ''}seed {row['seed']}): {row['error']} "
             f"-> {rd / row['run_id'] / 'traceback.txt'}")
     if report:
-        from .aggregate import write_report  # noqa: PLC0415
-
         rep = write_report(out)
         log(f"report: {rep}")
     return SweepResult(dir=out, summary=df, counts=dict(counts), elapsed_s=elapsed,

@@ -33,7 +33,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from ..errors import InputError
+from ..geometry import InputError
 from ..scenario import _input_error, _resolve_paths, apply_overrides, read_yaml
 
 Scalar = str | int | float | bool

@@ -29,8 +29,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import InputError
-from ..run import replace_dir
+from ..geometry import InputError
+from ..pipeline.writer import replace_dir
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1

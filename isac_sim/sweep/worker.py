@@ -13,9 +13,15 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import sys
 import threading
 import time
+import traceback
+from pathlib import Path
+
+from .. import __version__
+from ..llvm import configure_llvm
 
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS")
@@ -41,10 +47,8 @@ def configure_threads(n: int | None) -> None:
         for var in THREAD_ENV:
             os.environ[var] = str(n)
         try:
-            from ..llvm import configure_llvm  # noqa: PLC0415
-
             configure_llvm()
-            import drjit  # noqa: PLC0415
+            import drjit  # noqa: PLC0415  # deferred: drjit (after the thread count is pinned)
 
             drjit.set_thread_count(n)
         except Exception:  # noqa: BLE001 -- no usable Dr.Jit: the run itself will say why
@@ -91,10 +95,7 @@ def run_task(task: dict) -> dict:
 
 
 def _run(task: dict) -> dict:
-    import socket  # noqa: PLC0415
-    import traceback  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
-
+    # deferred: numpy, pandas (via the run-folder writer), loaded after the threads are pinned
     from .storage import read_error, run_status, write_failure  # noqa: PLC0415
 
     where = f"{socket.gethostname()}:{os.getpid()}"
@@ -108,8 +109,8 @@ def _run(task: dict) -> dict:
         return rec
     t0 = time.perf_counter()
     try:
-        from ..run import run_scenario  # noqa: PLC0415
-        from ..scenario import parse_scenario  # noqa: PLC0415
+        from ..pipeline import run_scenario  # noqa: PLC0415  # deferred: the whole simulator
+        from ..scenario import parse_scenario  # noqa: PLC0415  # deferred: numpy, pydantic
 
         scn = parse_scenario(task["scenario"], source=task["run_id"])
         run_scenario(scn, out=run_dir, progress=False, log=lambda *a, **k: None)
@@ -126,11 +127,6 @@ def _run(task: dict) -> dict:
 
 def probe(sweep_dir: str, token: str) -> dict:
     """Dask start-up check, run on every worker: can it see the sweep folder and run isac-sim?"""
-    import socket  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
-
-    from .. import __version__  # noqa: PLC0415
-
     f = Path(sweep_dir) / ".dask-probe"
     try:
         seen = f.read_text().strip() == token

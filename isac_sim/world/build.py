@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import uuid
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from ..errors import InputError
+from ..cache import entry, materialise  # noqa: F401  (materialise: re-exported for old callers)
+from ..geometry import InputError
 from ..scenario import BaseStation, FileScene, ProceduralScene, SionnaScene
+from .materials import known_materials
+from .mesh import content_digest, load_mesh_scene, parse_check, radio_variant, surfaces_of
 from .model import World
+from .procedural import GENERATOR_VERSION, generate_layout, layout_surfaces, write_layout
 
 MAX_OUTSIDE_M = 1000.0
 """How far outside the scene's bounds a base station may stand [m]."""
@@ -23,8 +24,6 @@ MAX_OUTSIDE_M = 1000.0
 
 def world_key(cfg: ProceduralScene, seed: int) -> str:
     """Return the 16-hex cache key of a procedural world: its config, seed and generator version."""
-    from .procedural import GENERATOR_VERSION  # noqa: PLC0415
-
     data = cfg.model_dump(mode="json")
     data["seed"] = int(seed)
     data["_generator"] = GENERATOR_VERSION
@@ -32,35 +31,7 @@ def world_key(cfg: ProceduralScene, seed: int) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def materialise(folder: Path, write: Callable[[Path], object]) -> Path:
-    """Make ``folder`` by calling ``write(tmp)`` on a fresh temporary folder, then renaming it.
-
-    Safe under concurrent processes: the rename is atomic, so a reader sees either no folder or
-    a complete one; the loser of a race discards its copy and uses the winner's.
-    """
-    folder = Path(folder)
-    if folder.is_dir():
-        return folder
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = folder.parent / f".tmp-{folder.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    try:
-        tmp.mkdir()
-        write(tmp)
-        try:
-            os.rename(tmp, folder)
-        except OSError:
-            if not folder.is_dir():  # not a lost race: a real failure
-                raise
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    return folder
-
-
 def _check_material_names(cfg: ProceduralScene) -> None:
-    from .materials import known_materials  # noqa: PLC0415
-    from .mesh import radio_variant  # noqa: PLC0415
-
     with radio_variant():  # the material table lives in Sionna, which imports Mitsuba
         known = set(known_materials())
     fields = [(f"scene.facade_materials[{i}]", m) for i, m in enumerate(cfg.facade_materials)]
@@ -73,16 +44,14 @@ def _check_material_names(cfg: ProceduralScene) -> None:
                              "use one of: " + ", ".join(sorted(known)))
 
 
-def _procedural(cfg: ProceduralScene, seed: int, cache_dir: Path) -> World:
-    from .procedural import generate_layout, layout_surfaces, write_layout  # noqa: PLC0415
-
+def _procedural(cfg: ProceduralScene, seed: int, cache_dir: Path, log) -> World:
     _check_material_names(cfg)
     seed = cfg.seed if cfg.seed is not None else seed
     key = world_key(cfg, seed)
     layout = generate_layout(cfg, seed)
     meta = {"scene": cfg.model_dump(mode="json"), "seed": int(seed), "key": key}
-    folder = materialise(Path(cache_dir) / "worlds" / key,
-                         lambda tmp: write_layout(layout, tmp, meta=meta))
+    folder, _ = entry(cache_dir, "worlds", key, lambda tmp: write_layout(layout, tmp, meta=meta),
+                      log=log)
     surfaces = tuple(replace(s, mesh_path=(folder / s.mesh_path).resolve())
                      for s, _ in layout_surfaces(layout))
     return World(name=f"procedural-{key}", kind="procedural",
@@ -93,18 +62,14 @@ def _procedural(cfg: ProceduralScene, seed: int, cache_dir: Path) -> World:
 
 def sionna_scene_names() -> dict[str, str]:
     """Return ``{name: xml path}`` of Sionna RT's bundled scenes (``sionna.rt.scene`` constants)."""
-    from .mesh import radio_variant  # noqa: PLC0415
-
     with radio_variant():
-        import sionna.rt.scene as sc  # noqa: PLC0415
+        import sionna.rt.scene as sc  # noqa: PLC0415  # deferred: sionna
 
         return {k: v for k, v in vars(sc).items()
                 if not k.startswith("_") and isinstance(v, str) and v.endswith(".xml")}
 
 
 def _mesh_world(xml: Path, *, name: str, kind: str, field: str) -> World:
-    from .mesh import content_digest, load_mesh_scene, surfaces_of  # noqa: PLC0415
-
     ms = load_mesh_scene(xml, field=field)
     world = World(name=name, kind=kind, xml_path=xml.resolve(), surfaces=surfaces_of(ms, xml),
                   bounds_xy=ms.bounds[:, :2].copy(), digest=content_digest(xml))
@@ -113,11 +78,13 @@ def _mesh_world(xml: Path, *, name: str, kind: str, field: str) -> World:
 
 
 def build_world(scene_cfg: ProceduralScene | SionnaScene | FileScene, *, seed: int,
-                cache_dir: Path) -> World:
+                cache_dir: Path, log=None) -> World:
     """Return the :class:`World` of a scene config.
 
     * procedural: generates the city (``scene_cfg.seed`` if set, else ``seed``) and writes its
-      meshes and ``scene.xml`` once to ``cache_dir/worlds/<16-hex key>/`` (reused afterwards);
+      meshes and ``scene.xml`` once to the cache entry ``cache_dir/worlds/<16-hex key>/``
+      (:func:`isac_sim.cache.entry`: checked on every use, remade when corrupt; ``log``
+      gets that one line);
     * sionna: a bundled Sionna RT scene by name;
     * file: a user's Mitsuba/Sionna XML.
 
@@ -126,7 +93,7 @@ def build_world(scene_cfg: ProceduralScene | SionnaScene | FileScene, *, seed: i
     materials.
     """
     if isinstance(scene_cfg, ProceduralScene):
-        return _procedural(scene_cfg, seed, Path(cache_dir))
+        return _procedural(scene_cfg, seed, Path(cache_dir), log)
     if isinstance(scene_cfg, SionnaScene):
         scenes = sionna_scene_names()
         if scene_cfg.name not in scenes:
@@ -138,8 +105,6 @@ def build_world(scene_cfg: ProceduralScene | SionnaScene | FileScene, *, seed: i
         p = Path(scene_cfg.path).expanduser()
         if not p.is_file():
             raise InputError("scene.path", f"file not found: {p}", "check the path")
-        from .mesh import parse_check  # noqa: PLC0415
-
         parse_check(p, field="scene.path")
         return _mesh_world(p, name=p.stem, kind="file", field="scene.path")
     raise TypeError(f"unknown scene config {type(scene_cfg).__name__}")

@@ -14,7 +14,7 @@ physics or measurements allow (see ``docs/materials.md`` for sources):
   the run's provenance.
 
 Anything else (e.g. ground types above 10 GHz, asphalt above 40 GHz) has no data: asking for it
-raises :class:`~isac_sim.errors.InputError` naming the material and the data it has. Users can
+raises :class:`~isac_sim.geometry.InputError` naming the material and the data it has. Users can
 always give their own ``(ε', σ)`` per material in ``radio.materials``.
 """
 
@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..errors import InputError
+from ..geometry import InputError
 
 
 def _itu_table() -> dict[str, dict[tuple[float, float], tuple[float, float, float, float]]]:

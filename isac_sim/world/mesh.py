@@ -10,6 +10,9 @@ Parity does not depend on the winding of the triangles (Sionna's own simple_stre
 inward-facing normals, so a "normal along the ray" test would fail there), and upward rays leave
 through roofs, so a mesh without a bottom face is still handled. The majority of the three rays
 decides, which tolerates one ray grazing an edge or a pair of coincident walls.
+
+:class:`MeshGeometry` answers a mesh world's questions for :class:`~isac_sim.world.model.World`
+(registered there for the ``sionna`` and ``file`` kinds), loading the scene once per world.
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .model import Surface
+from ..geometry import InputError
+from ..llvm import use_variant
+from .surface import Surface
 
 _GROUND_RE = re.compile(r"(^|[^a-z])(ground|floor|terrain|plane|road|street|pavement|sidewalk"
                         r"|asphalt)", re.I)
@@ -68,8 +72,6 @@ class MeshScene:
 @contextmanager
 def radio_variant():
     """Select Mitsuba's radio variant for the block, then restore the one that was active."""
-    from ..llvm import use_variant  # noqa: PLC0415
-
     # Mitsuba must not be imported before use_variant has pointed Dr.Jit at a libLLVM.
     loaded = sys.modules.get("mitsuba")
     before = loaded.variant() if loaded is not None else None
@@ -143,7 +145,7 @@ def load_mesh_scene(xml_path: Path, *, field: str) -> MeshScene:
     xml_path = Path(xml_path)
     parse_check(xml_path, field=field)
     with radio_variant() as mi:
-        import sionna.rt as rt  # noqa: PLC0415
+        import sionna.rt as rt  # noqa: PLC0415  # deferred: sionna
 
         try:
             scene = rt.load_scene(str(xml_path), merge_shapes=False)
@@ -198,7 +200,7 @@ def content_digest(xml_path: Path) -> str:
 # ------------------------------------------------------------------------------ ray casting
 def _cast(mi, scene, o: np.ndarray, d: np.ndarray):
     """Return ``(t (N,), shape id (N,))`` of the first hits; t = inf and id 0 where none."""
-    import drjit as dr  # noqa: PLC0415
+    import drjit as dr  # noqa: PLC0415  # deferred: drjit
 
     ray = mi.Ray3f(mi.Point3f(*(o[:, k].astype(np.float32) for k in range(3))),
                    mi.Vector3f(*(d[:, k].astype(np.float32) for k in range(3))))
@@ -313,3 +315,37 @@ def plan_polygons(ms: MeshScene, *, min_height_m: float = 0.5) -> list[np.ndarra
             continue  # degenerate (all vertices on a line)
         out.append(v[hull.vertices].copy())  # scipy returns 2-D hulls counter-clockwise
     return out
+
+
+# ------------------------------------------------------------------------------ world queries
+class MeshGeometry:
+    """The geometric questions of a mesh world (a bundled Sionna scene or a user's XML),
+    answered by ray casting against its meshes; stateless, the loaded :class:`MeshScene` and
+    the plan outlines are cached on the world (``world._cache``)."""
+
+    def scene(self, world) -> MeshScene:
+        """Return the world's loaded mesh scene (loaded from ``world.xml_path`` on first use,
+        e.g. after the world was sent to another process)."""
+        if "mesh" not in world._cache:
+            world._cache["mesh"] = load_mesh_scene(world.xml_path, field="scene")
+        return world._cache["mesh"]
+
+    def plan_polygons(self, world) -> list[np.ndarray]:
+        """Return the CCW outlines ``(K, 2)`` [m] of the buildings (see :func:`plan_polygons`)."""
+        if "plan" not in world._cache:
+            world._cache["plan"] = plan_polygons(self.scene(world))
+        return [p.copy() for p in world._cache["plan"]]
+
+    def building_index(self, world, points: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """Return ``(N,)`` object indices of the buildings containing ``points (N, 3)`` [m]
+        (-1: none) and the object names they index."""
+        ms = self.scene(world)
+        return inside_objects(ms, points), ms.names
+
+    def top_z(self, world, xy: np.ndarray) -> np.ndarray:
+        """Return ``(N,)`` the highest building surface [m] above ``xy (N, 2)``, else ground."""
+        return top_z(self.scene(world), xy)
+
+    def ground_z(self, world, xy: np.ndarray) -> np.ndarray:
+        """Return ``(N,)`` the ground height [m] under ``xy (N, 2)`` (0 where none)."""
+        return ground_z(self.scene(world), xy)

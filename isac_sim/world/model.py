@@ -2,34 +2,28 @@
 
 A :class:`World` names the Mitsuba/Sionna XML that both the ray tracer and the renderer load,
 lists its surfaces with their radio materials, and answers geometric questions (is a point inside
-a building, where is the ground, what does the city look like from above). Procedural worlds
-answer them exactly from their building footprints; mesh scenes (a bundled Sionna scene or a
-user's XML) answer them by casting rays against the loaded meshes with Mitsuba.
+a building, where is the ground, what does the city look like from above) through the
+:class:`WorldGeometry` registered for its ``kind`` (:func:`register_geometry`): procedural
+worlds answer them exactly from their building footprints (:class:`PrismGeometry`); mesh scenes
+(a bundled Sionna scene or a user's XML) by casting rays against the loaded meshes with Mitsuba
+(:class:`~isac_sim.world.mesh.MeshGeometry`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 
-SurfaceKind = Literal["building", "roof", "ground", "furniture", "other"]
+from .mesh import MeshGeometry
+from .surface import Surface, SurfaceKind
+
+__all__ = ["Building", "PrismGeometry", "StreetGraph", "Surface", "SurfaceKind", "World",
+           "WorldGeometry", "WorldKind", "geometry_of", "register_geometry"]
+
 WorldKind = Literal["procedural", "sionna", "file"]
-
-
-@dataclass(frozen=True)
-class Surface:
-    """One shape of the scene, as Sionna names it (the XML shape id without ``mesh-``)."""
-
-    name: str
-    mesh_path: Path | None
-    kind: SurfaceKind
-    radio_material: str
-    """Plain ITU name (``concrete``, ``glass``, ...), else the radio material's own name."""
-    visual_material: str | None = None
-    """Filled by the camera stage (texture / BSDF for rendering)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,13 +119,91 @@ def _points_in_prisms(points: np.ndarray, fp: np.ndarray, zmin: np.ndarray, zmax
     return out
 
 
+class WorldGeometry(Protocol):
+    """How one kind of world answers geometric questions; stateless (per-world data is cached
+    on the world's ``_cache``). Points are ``(N, 3)``, ``xy`` ``(N, 2)`` [m]."""
+
+    def plan_polygons(self, world: "World") -> list[np.ndarray]:
+        """Top-view outlines ``(K, 2)`` [m] of the buildings."""
+
+    def building_index(self, world: "World", points: np.ndarray
+                       ) -> tuple[np.ndarray, list[str]]:
+        """``(N,)`` indices into a name list (-1: outside every building) and the list."""
+
+    def top_z(self, world: "World", xy: np.ndarray) -> np.ndarray:
+        """``(N,)`` height [m] of the highest building surface, else the ground."""
+
+    def ground_z(self, world: "World", xy: np.ndarray) -> np.ndarray:
+        """``(N,)`` ground height [m]."""
+
+
+class PrismGeometry:
+    """The geometric questions of a procedural world, answered exactly from its buildings'
+    footprints and height ranges; the ground is the plane z = 0."""
+
+    def prisms(self, world: "World") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the buildings as padded footprints ``(B, K, 2)`` and ``z_min``, ``z_max``
+        ``(B,)`` [m] (cached on the world)."""
+        if "prisms" not in world._cache:
+            k = max((len(b.footprint_xy) for b in world.buildings), default=3)
+            fp = np.zeros((len(world.buildings), k, 2))
+            for i, b in enumerate(world.buildings):
+                f = np.asarray(b.footprint_xy, float)
+                fp[i, :len(f)] = f
+                fp[i, len(f):] = f[-1]
+            zmin = np.array([b.z_min for b in world.buildings], float)
+            zmax = np.array([b.z_max for b in world.buildings], float)
+            world._cache["prisms"] = (fp, zmin, zmax)
+        return world._cache["prisms"]
+
+    def plan_polygons(self, world: "World") -> list[np.ndarray]:
+        return [b.footprint_xy.copy() for b in world.buildings]
+
+    def building_index(self, world: "World", points: np.ndarray
+                       ) -> tuple[np.ndarray, list[str]]:
+        return _points_in_prisms(points, *self.prisms(world)), [b.name for b in world.buildings]
+
+    def top_z(self, world: "World", xy: np.ndarray) -> np.ndarray:
+        fp, _, zmax = self.prisms(world)
+        if len(fp) == 0:
+            return np.zeros(len(xy))
+        top = np.where(_in_footprints(xy, fp), zmax[None], 0.0)
+        return top.max(axis=1)
+
+    def ground_z(self, world: "World", xy: np.ndarray) -> np.ndarray:
+        return np.zeros(len(xy))
+
+
+_GEOMETRY: dict[str, WorldGeometry] = {}
+
+
+def register_geometry(kind: str, geometry: WorldGeometry) -> None:
+    """Make worlds of ``kind`` answer their geometric questions with ``geometry``."""
+    _GEOMETRY[kind] = geometry
+
+
+def geometry_of(kind: str) -> WorldGeometry:
+    """Return the :class:`WorldGeometry` registered for ``kind`` (ValueError if none)."""
+    try:
+        return _GEOMETRY[kind]
+    except KeyError:
+        raise ValueError(f"no geometry registered for world kind {kind!r} (fix: use one of "
+                         f"{', '.join(sorted(_GEOMETRY))}, or register_geometry it)") from None
+
+
+register_geometry("procedural", PrismGeometry())
+register_geometry("sionna", MeshGeometry())
+register_geometry("file", MeshGeometry())
+
+
 @dataclass(frozen=True, eq=False)
 class World:
     """One scene's geometry and materials (inert: methods answer questions, never mutate).
 
     ``bounds_xy (2, 2)`` is ``[[x_min, y_min], [x_max, y_max]]`` [m] of the whole scene (for a
     procedural city: the ground plane, i.e. the street grid plus a margin). ``digest`` is a
-    16-hex content hash of the geometry, for caches downstream.
+    16-hex content hash of the geometry, for caches downstream. The geometric questions are
+    answered by the :class:`WorldGeometry` of ``kind`` (:func:`geometry_of`).
     """
 
     name: str
@@ -153,6 +225,11 @@ class World:
     def __setstate__(self, state):
         self.__dict__.update(state)
 
+    @property
+    def geometry(self) -> WorldGeometry:
+        """The :class:`WorldGeometry` of this world's kind."""
+        return geometry_of(self.kind)
+
     # ------------------------------------------------------------------ materials, plan
     def radio_materials(self) -> set[str]:
         """Return the radio material names used by the surfaces (ITU names where ITU)."""
@@ -160,44 +237,16 @@ class World:
 
     def plan_polygons(self) -> list[np.ndarray]:
         """Return top-view outlines ``(K, 2)`` [m] of the buildings, for map plots."""
-        if self.kind == "procedural":
-            return [b.footprint_xy.copy() for b in self.buildings]
-        if "plan" not in self._cache:
-            from .mesh import plan_polygons  # noqa: PLC0415
-
-            self._cache["plan"] = plan_polygons(self._mesh())
-        return [p.copy() for p in self._cache["plan"]]
+        return self.geometry.plan_polygons(self)
 
     # ------------------------------------------------------------------ inside tests
-    def _prisms(self):
-        if "prisms" not in self._cache:
-            k = max((len(b.footprint_xy) for b in self.buildings), default=3)
-            fp = np.zeros((len(self.buildings), k, 2))
-            for i, b in enumerate(self.buildings):
-                f = np.asarray(b.footprint_xy, float)
-                fp[i, :len(f)] = f
-                fp[i, len(f):] = f[-1]
-            zmin = np.array([b.z_min for b in self.buildings], float)
-            zmax = np.array([b.z_max for b in self.buildings], float)
-            self._cache["prisms"] = (fp, zmin, zmax)
-        return self._cache["prisms"]
-
     def _mesh(self):
-        if "mesh" not in self._cache:
-            from .mesh import load_mesh_scene  # noqa: PLC0415
-
-            self._cache["mesh"] = load_mesh_scene(self.xml_path, field="scene")
-        return self._cache["mesh"]
+        """The loaded :class:`~isac_sim.world.mesh.MeshScene` of a mesh world."""
+        return MeshGeometry().scene(self)
 
     def _building_index(self, points: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """Return ``(N,)`` indices into a name list (-1: outside every building) and the list."""
-        pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        if self.kind == "procedural":
-            return _points_in_prisms(pts, *self._prisms()), [b.name for b in self.buildings]
-        from .mesh import inside_objects  # noqa: PLC0415
-
-        ms = self._mesh()
-        return inside_objects(ms, pts), ms.names
+        return self.geometry.building_index(self, np.asarray(points, dtype=float).reshape(-1, 3))
 
     def inside_building(self, points: np.ndarray) -> np.ndarray:
         """Return ``(N,)`` True where ``points (N, 3)`` [m] lie inside a building.
@@ -215,16 +264,7 @@ class World:
     def top_z(self, xy: np.ndarray) -> np.ndarray:
         """Return ``(N,)`` the height [m] of the highest building surface above ``xy (N, 2)``
         (the roof a base station would stand on); the ground height where there is none."""
-        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-        if self.kind != "procedural":
-            from .mesh import top_z  # noqa: PLC0415
-
-            return top_z(self._mesh(), xy)
-        fp, _, zmax = self._prisms()
-        if len(fp) == 0:
-            return np.zeros(len(xy))
-        top = np.where(_in_footprints(xy, fp), zmax[None], 0.0)
-        return top.max(axis=1)
+        return self.geometry.top_z(self, np.asarray(xy, dtype=float).reshape(-1, 2))
 
     def ground_z(self, xy: np.ndarray) -> np.ndarray:
         """Return ``(N,)`` the ground height [m] under ``xy (N, 2)``.
@@ -232,9 +272,4 @@ class World:
         0 for procedural worlds; for mesh scenes the first ground surface below (rays cast down
         from above the scene through anything that is not ground), 0 where there is none.
         """
-        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
-        if self.kind == "procedural":
-            return np.zeros(len(xy))
-        from .mesh import ground_z  # noqa: PLC0415
-
-        return ground_z(self._mesh(), xy)
+        return self.geometry.ground_z(self, np.asarray(xy, dtype=float).reshape(-1, 2))

@@ -23,7 +23,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..scenario import ProceduralScene
-from .model import Building, StreetGraph, Surface
+from .model import Building, StreetGraph
+from .surface import Surface
 from .ply import TriMesh, merge_meshes, prism_parts, rectangle_mesh, write_ply
 
 GENERATOR_VERSION = 1

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from isac_sim.poses import sionna_rotation
+from isac_sim.geometry import sionna_rotation
 from isac_sim.radio import crlb
 from isac_sim.radio.measurements import SPEED_OF_LIGHT as C
 

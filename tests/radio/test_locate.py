@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from isac_sim.poses import sionna_rotation
+from isac_sim.geometry import sionna_rotation
 from isac_sim.radio import crlb
 from isac_sim.radio.locate import locate
 from isac_sim.radio.measurements import SPEED_OF_LIGHT as C

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from isac_sim.poses import rot_z
+from isac_sim.geometry import rot_z
 from isac_sim.radio.crlb import toa_std_s
 from isac_sim.radio.measure import measure, noise_power_dbm
 from isac_sim.radio.measurements import SPEED_OF_LIGHT

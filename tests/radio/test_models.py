@@ -7,7 +7,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from isac_sim.poses import sionna_rotation
+from isac_sim.geometry import sionna_rotation
 from isac_sim.radio import models
 from isac_sim.radio.measurements import SPEED_OF_LIGHT
 

@@ -8,15 +8,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from isac_sim.errors import InputError
-from isac_sim.poses import rot_z
+from isac_sim.geometry import InputError, rot_z
 from isac_sim.radio import crlb
 from isac_sim.radio.measurements import SPEED_OF_LIGHT as C
 from isac_sim.radio.signal import measure_signal
 from isac_sim.radio.signal.beams import angles_to_k, extract_angles
 from isac_sim.radio.signal.delay import cfar_threshold, extract_esprit, extract_ml
+from isac_sim.radio.signal.estimate import estimate_links
 from isac_sim.radio.signal.grid import PilotGrid
-from isac_sim.radio.signal.model import SignalModelWarning, estimate_links
+from isac_sim.radio.signal.model import SignalModelWarning
 from isac_sim.radio.signal.synth import element_yz, synthesize
 from isac_sim.radio.trace import PathTable, bs_rotation
 from isac_sim.scenario import ArrayConfig, BaseStation, RadioConfig, SignalConfig, parse_scenario

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from isac_sim.poses import Trajectory, pose_from_xyz_yaw
+from isac_sim.geometry import Trajectory, pose_from_xyz_yaw
 from isac_sim.radio.measure import measure
 from isac_sim.radio.measurements import SPEED_OF_LIGHT
 from isac_sim.radio.trace import trace

@@ -10,9 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
 from isac_sim.scenario import BaseStation
 from isac_sim.world import Building, StreetGraph, World, check_base_stations
+from isac_sim.world.model import PrismGeometry, geometry_of, register_geometry
 
 
 def _world(buildings) -> World:
@@ -100,3 +101,32 @@ def test_world_pickles_without_cache():
     assert w._cache
     w2 = pickle.loads(pickle.dumps(w))
     assert w2._cache == {} and w2.inside_building(np.array([[5, 2, 1.0]])).tolist() == [True]
+
+
+def test_geometry_is_looked_up_by_kind():
+    """A world's questions go to the geometry registered for its kind: a new kind needs only a
+    registration, and a kind without one says which exist."""
+    class Terrace:
+        """Everything is ground, at a height that rises 1 m per 10 m of x."""
+
+        def plan_polygons(self, world):
+            return []
+
+        def building_index(self, world, points):
+            return np.full(len(points), -1), []
+
+        def top_z(self, world, xy):
+            return self.ground_z(world, xy)
+
+        def ground_z(self, world, xy):
+            return xy[:, 0] / 10.0
+
+    register_geometry("terrace", Terrace())
+    w = World(name="t", kind="terrace", xml_path=Path("/nonexistent.xml"), surfaces=(),
+              bounds_xy=np.array([[0.0, 0.0], [100.0, 100.0]]), digest="1" * 16)
+    assert np.allclose(w.ground_z(np.array([[20.0, 3.0], [55.0, 0.0]])), [2.0, 5.5])
+    assert not w.inside_building(np.array([[1.0, 1.0, 0.0]])).any()
+    assert isinstance(geometry_of("procedural"), PrismGeometry)
+    with pytest.raises(ValueError, match="procedural"):
+        World(name="x", kind="nowhere", xml_path=Path("/x.xml"), surfaces=(),
+              bounds_xy=np.zeros((2, 2)), digest="2" * 16).ground_z(np.zeros((1, 2)))

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
+from isac_sim.llvm import use_variant
 from isac_sim.world.materials import coverage_ghz, material_at
 
 
@@ -22,8 +23,7 @@ def test_itu_values_match_the_recommendation_formula():
 
 def test_agrees_with_sionna_where_sionna_has_data():
     import drjit as dr  # noqa: F401
-    from isac_sim.llvm import use_variant
-    use_variant("radio")
+    use_variant("radio")  # points Dr.Jit at a libLLVM before mitsuba loads
     import mitsuba as mi
     from sionna.rt.radio_materials.itu import itu_material
     for name, f in [("concrete", 28e9), ("glass", 300e9), ("brick", 300e9), ("metal", 60e9),

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from isac_sim.errors import InputError
+from isac_sim.cache import materialise
+from isac_sim.geometry import InputError
 from isac_sim.scenario import ProceduralScene
 from isac_sim.world import build_world, world_key
-from isac_sim.world.build import materialise
 from isac_sim.world.ply import prism_parts, read_ply
 from isac_sim.world.procedural import generate_layout
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.constants import speed_of_light
 
-from isac_sim.errors import InputError
+from isac_sim.geometry import InputError
 from isac_sim.llvm import use_variant
 from isac_sim.scenario import BaseStation, FileScene, ProceduralScene, SionnaScene
 from isac_sim.world import build_world, check_base_stations

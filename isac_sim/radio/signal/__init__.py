@@ -1,19 +1,22 @@
 """Signal-level radio measurements: OFDM pilots, DFT beam sweeping, ML/ESPRIT estimation.
 
-``measure_signal(table, radio, rng)`` has the signature and result type of the geometric
-:func:`isac_sim.radio.measure.measure`; :mod:`isac_sim.radio.measure` dispatches to it when
-``radio.measurement.model == "signal"``. Modules:
+:class:`SignalModel` is the measurement model registered as ``signal``
+(:mod:`isac_sim.radio.measurement_model`): ``SignalModel(radio)(table, rng)`` has the result
+type of the geometric model; ``measure_signal(table, radio, rng)`` is its one-call form.
+Modules:
 
-- :mod:`.grid`   the pilot grid (subcarrier frequencies, comb, unambiguous delay) and the
+- :mod:`.grid`     the pilot grid (subcarrier frequencies, comb, unambiguous delay) and the
   up-front checks of a configuration (resolvable delays, memory);
-- :mod:`.synth`  the frequency response per antenna from the traced paths, AWGN, impairments;
-- :mod:`.beams`  UPA steering vectors, the DFT codebook sweep and 2-D ML angle refinement;
-- :mod:`.delay`  multipath delay extraction (ML/RELAX or ESPRIT) and first-path detection;
-- :mod:`.model`  the measurement model that chains them, per chunk of (epoch, BS) links.
+- :mod:`.synth`    the frequency response per antenna from the traced paths, AWGN, impairments;
+- :mod:`.beams`    UPA steering vectors, the DFT codebook sweep and 2-D ML angle refinement;
+- :mod:`.delay`    multipath delay extraction (ML/RELAX or ESPRIT) and first-path detection;
+- :mod:`.estimate` the per-link estimator chain (sweep, delays, angles, refinement);
+- :mod:`.model`    the measurement model that chains them, per chunk of (epoch, BS) links,
+  on the shared link budget (:mod:`isac_sim.radio.link_budget`).
 
 See ``docs/radio_signal.md``.
 """
 
-from .model import measure_signal
+from .model import SignalModel, SignalModelWarning, first_path_crlb, measure_signal
 
-__all__ = ["measure_signal"]
+__all__ = ["SignalModel", "SignalModelWarning", "first_path_crlb", "measure_signal"]

@@ -9,10 +9,11 @@ BS element ``m`` and UE element ``n`` is
                  + W[k, m, n],      W ~ CN(0, 1),
 
 with ``a_p = g_p sqrt(P_tx boost / (k T B F))``: |a_p|^2 is the per-sample SNR of the path at
-one element pair (the link budget of :mod:`isac_sim.radio.measure`, times the comb's power
-boost), ``r_m``, ``s_n`` element positions in wavelengths (Sionna's ``PlanarArray`` layout, local
-y-z plane) and the phase sign that of Sionna's synthetic arrays. The sum over paths is a
-matrix product ``(K, P) x (P, M)``, so no Python loop runs over subcarriers, elements or paths.
+one element pair (:meth:`isac_sim.radio.link_budget.LinkBudget.amplitude_scale`, with the
+comb's power boost), ``r_m``, ``s_n`` element positions in wavelengths (Sionna's
+``PlanarArray`` layout, local y-z plane) and the phase sign that of Sionna's synthetic arrays.
+The sum over paths is a matrix product ``(K, P) x (P, M)``, so no Python loop runs over
+subcarriers, elements or paths.
 
 Impairments: a delay offset per link (clock and BS synchronisation errors, added to ``tau``),
 per-element phase calibration errors of the BS array, and Wiener phase noise applied in the

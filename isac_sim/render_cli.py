@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from .camera.kitti import export_sequence
+from .scenario import CameraConfig, load_scenario
+
 
 def _cmd_render(args) -> int:
-    from ..scenario import CameraConfig, load_scenario  # noqa: PLC0415
-    from .kitti import export_sequence  # noqa: PLC0415
-    from .render import render_scenario  # noqa: PLC0415
+    from .pipeline.camera import render_scenario  # deferred: Mitsuba, Sionna, torch (CLI start-up)
 
     scn = load_scenario(args.scenario, args.set)
     log = (lambda *a, **k: None) if args.quiet else print

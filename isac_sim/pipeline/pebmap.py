@@ -28,8 +28,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from .errors import InputError
+from ..geometry import InputError, Trajectory, pose_from_xyz_yaw
+from ..radio.crlb import peb_m
+from ..radio.link_budget import toa_std_with_floors, with_angle_floor
+from ..radio.signal.model import first_path_crlb
+from ..radio.trace import trace
+from ..report import draw_base_stations, plot_backend, set_plan_axes
+from .context import build_context
+from .radio import POSITIONING_OBSERVABLES, radio_materials
 
 
 def street_points(world, spacing_m: float, height_m: float) -> np.ndarray:
@@ -60,22 +68,14 @@ def peb_map(scn, *, out: str | Path, spacing_m: float = 4.0, height_m: float | N
     ``spacing_m`` grid spacing [m]; ``height_m`` UE antenna height above ground [m] (default
     the trajectory's ``height_m``, else 1.5 m).
     """
-    from .poses import Trajectory, pose_from_xyz_yaw  # noqa: PLC0415
-    from .radio.crlb import peb_m  # noqa: PLC0415
-    from .radio.signal.model import first_path_crlb  # noqa: PLC0415
-    from .radio.trace import resolve_materials, trace  # noqa: PLC0415
-    from .world import build_world, check_base_stations  # noqa: PLC0415
-
     if not spacing_m > 0:
         raise InputError("--spacing-m", f"{spacing_m} is not positive", "give a spacing > 0 m")
     radio = scn.radio
     out = Path(out)
-    cache = Path(scn.output.cache_dir) if scn.output.cache_dir else Path(scn.output.dir) / ".cache"
     t0 = time.perf_counter()
-    seed = scn.scene.seed if getattr(scn.scene, "seed", None) is not None else scn.seed
-    world = build_world(scn.scene, seed=seed, cache_dir=cache)
-    check_base_stations(world, radio.base_stations)
-    resolve_materials(world.radio_materials(), radio.frequency_hz, radio.materials)
+    ctx = build_context(scn, progress=progress, log=log)
+    world = ctx.world
+    materials = radio_materials(world, radio)
     h = height_m if height_m is not None else getattr(scn.trajectory, "height_m", 1.5)
     pts = street_points(world, spacing_m, float(h))
     if len(pts) == 0:
@@ -87,24 +87,20 @@ def peb_map(scn, *, out: str | Path, spacing_m: float = 4.0, height_m: float | N
     log(f"{scn.name}: PEB map over {len(pts)} street points every {spacing_m:g} m, "
         f"{len(radio.base_stations)} base stations")
     ue = Trajectory(np.arange(len(pts), dtype=float), pose_from_xyz_yaw(pts, np.zeros(len(pts))))
-    table, tstats = trace(world, radio, ue, cache_dir=cache, progress=progress)
+    table, tstats = trace(world, radio, ue, cache_dir=ctx.cache_dir, materials=materials,
+                          progress=progress, log=log)
     t1 = time.perf_counter()
     cb = first_path_crlb(table, radio)
-    use = tuple(u for u in radio.measurement.use if u in ("toa", "tdoa", "aoa"))
+    use = tuple(u for u in radio.measurement.use if u in POSITIONING_OBSERVABLES)
     kw = dict(use=use, solve_height=scn.positioning.solve_height, clock_bias="tdoa" in use)
     peb_crlb = peb_m(pts, table.bs_pos_m, table.bs_rot, cb["std_toa_s"], cb["aoa_cov"],
                      cb["valid"], **kw)
     # with the hardware limits the run's reported stds carry (floors, BS sync error)
     m = radio.measurement
-    std_toa = np.sqrt(cb["std_toa_s"] ** 2 + m.min_std_toa_s ** 2
-                      + m.signal.bs_sync_error_std_s ** 2)
-    cov = cb["aoa_cov"].copy()
-    cov[..., 0, 0] += m.min_std_angle_rad ** 2
-    cov[..., 1, 1] += m.min_std_angle_rad ** 2
+    std_toa = toa_std_with_floors(cb["std_toa_s"], m.min_std_toa_s, m.signal.bs_sync_error_std_s)
+    cov = with_angle_floor(cb["aoa_cov"], m.min_std_angle_rad)
     peb = peb_m(pts, table.bs_pos_m, table.bs_rot, std_toa, cov, cb["valid"], **kw)
     t_bound = time.perf_counter() - t1
-
-    import pandas as pd  # noqa: PLC0415
 
     cols = dict(x_m=pts[:, 0], y_m=pts[:, 1], z_m=pts[:, 2], peb_m=peb, peb_crlb_only_m=peb_crlb,
                 num_links=cb["valid"].sum(axis=1), num_los=(cb["los"] & cb["valid"]).sum(axis=1))
@@ -139,13 +135,10 @@ def peb_map(scn, *, out: str | Path, spacing_m: float = 4.0, height_m: float | N
 
 def plot_peb_map(path: Path, world, pts, peb, table, spacing_m: float, title: str) -> None:
     """Heat map of ``peb (N,)`` at ``pts (N, 3)`` over the city plan, log colour scale."""
-    import matplotlib  # noqa: PLC0415
+    from matplotlib.colors import LogNorm  # deferred: matplotlib
+    from matplotlib.patches import Polygon  # deferred: matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-    from matplotlib.colors import LogNorm  # noqa: PLC0415
-    from matplotlib.patches import Polygon  # noqa: PLC0415
-
+    plt = plot_backend()
     fig, ax = plt.subplots(figsize=(9, 7))
     for poly in world.plan_polygons():
         ax.add_patch(Polygon(poly, closed=True, fc="0.85", ec="0.55", lw=0.5, zorder=1))
@@ -169,8 +162,6 @@ def plot_peb_map(path: Path, world, pts, peb, table, spacing_m: float, title: st
                        interpolation="nearest",
                        norm=LogNorm(vmin=max(peb[fin].min(), 1e-4), vmax=peb[fin].max()))
         fig.colorbar(im, ax=ax, label="PEB [m]")
-    from .report import draw_base_stations, set_plan_axes  # noqa: PLC0415
-
     draw_base_stations(ax, table.bs_names, table.bs_pos_m, table.bs_rot, color="tab:red")
     set_plan_axes(ax, world)
     ax.set_title(f"Position error bound (signal-model CRLB): {title}")

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def pmap(tmp_path_factory):
-    from isac_sim.pebmap import peb_map
+    from isac_sim.pipeline.pebmap import peb_map
 
     d = tmp_path_factory.mktemp("pm")
     scn = load_scenario(ROOT / "scenes" / "smoke.yaml",
@@ -50,7 +50,7 @@ def test_bound_matches_an_independent_assembly_at_los_points(pmap):
     # flat-grid formula (toa_std_s), angles from the positions (not the traced angles), SNR
     # from the traced LOS power in dB, and compare with the map.
     scn, out, _ = pmap
-    from isac_sim.poses import Trajectory, pose_from_xyz_yaw
+    from isac_sim.geometry import Trajectory, pose_from_xyz_yaw
     from isac_sim.radio.signal.model import detection_threshold
     from isac_sim.radio.signal.grid import pilot_grid
     from isac_sim.radio.trace import trace
@@ -96,7 +96,7 @@ def test_cli_peb_map_and_bad_spacing(tmp_path):
 
 
 def test_signal_model_runs_end_to_end(tmp_path):
-    from isac_sim.run import run_scenario
+    from isac_sim.pipeline import run_scenario
 
     base = [f"output.dir={tmp_path / 'runs'}", "output.plots=false", "camera=null", "vo=null"]
     geo = run_scenario(load_scenario(ROOT / "scenes" / "smoke.yaml", base), progress=False,

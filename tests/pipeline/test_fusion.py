@@ -1,4 +1,5 @@
-"""isac_sim.fuse: simulator objects -> fusion inputs -> trajectories, gate log and scores.
+"""isac_sim.pipeline's fusion and VO stages: simulator objects -> fusion inputs -> trajectories,
+gate log and scores.
 
 The radio measurements here are made with the simulator's own geometry
 (:mod:`isac_sim.radio.models`, an implementation independent of fusion's models), so these tests
@@ -6,19 +7,27 @@ also check that the two agree on the angle conventions. No ray tracing: the link
 and NLOS biases are drawn, as labels with a known truth.
 """
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fusion import ProcessNoise
 from fusion.simulate import simulate_drive, simulate_vo
-from fusion.vofile import se3_inv
-from isac_sim import fuse as F
-from isac_sim.errors import InputError
+from isac_sim.camera.model import mount_transform
+from isac_sim.geometry import InputError, Trajectory, pose_from_xyz_yaw, se3_inv, sionna_rotation
 from isac_sim.metrics import compare
-from isac_sim.poses import Trajectory, pose_from_xyz_yaw, sionna_rotation
+from isac_sim.pipeline.context import RunContext
+from isac_sim.pipeline.fusion import fusion_stage
+from isac_sim.pipeline.fusion_inputs import MAX_ANGLE_STD_RAD, tight_measurements
+from isac_sim.pipeline.radio import RadioResult, radio_trajectory
+from isac_sim.pipeline.scoring import consistency, gate_scores, vo_step_nees
+from isac_sim.pipeline.vo import (VOStageResult, chain_body, scale_covariance,
+                                  vo_increments_from_camera, vo_stage)
 from isac_sim.radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
 from isac_sim.radio.models import aoa_local, range_m
-from isac_sim.scenario import parse_scenario
+from isac_sim.scenario import CameraMount, FusionProcessNoise, parse_scenario
 
 BS = np.array([[-20.0, -30.0, 20.0], [60.0, -25.0, 25.0], [20.0, 50.0, 18.0]])
 ROT = np.stack([sionna_rotation(np.arctan2(10 - p[1], 20 - p[0]), np.deg2rad(5), 0.0) for p in BS])
@@ -67,12 +76,28 @@ def scenario(**fusion):
         {"name": "a", "position": [0, 0, 10]}]}, "fusion": fusion})
 
 
+def context(scn, gt, *, known_z=None):
+    """A run context without a world: what the VO and fusion stages read."""
+    return RunContext(scenario=scn, cache_dir=None, world=None, gt=gt, ue=gt, known_z=known_z,
+                      progress=False, log=lambda *a, **k: None)
+
+
+def fuse(meas, fixes, vo_inc, gt, scn, *, known_z=None):
+    """The fusion stage on synthetic radio and VO, as run_scenario calls it."""
+    radio = RadioResult(table=None, trace_stats={}, meas=meas, fixes=fixes,
+                        peb_m=np.full(len(meas.t_s), np.nan),
+                        estimate=radio_trajectory(fixes.t_s, fixes.pos_m, fixes.valid),
+                        use=("toa", "aoa"))
+    vo = VOStageResult(vo_inc, chain_body(vo_inc, gt.T_world_body[0]), {"method": "simulated"})
+    return fusion_stage(context(scn, gt, known_z=known_z), radio, vo)
+
+
 def test_tight_measurements_match_the_radio_geometry():
     rng = np.random.default_rng(0)
     _, gt = drive()
     meas = synthetic_radio(rng, gt, gt.t_s[:5], nlos_p=0.0)
     meas.valid[1, 2] = False
-    ms, ids = F.tight_measurements(meas, ("toa", "aoa"), known_z=1.5, height_std_m=0.2)
+    ms, ids = tight_measurements(meas, ("toa", "aoa"), known_z=1.5, height_std_m=0.2)
     assert len(ms) == 5 * 3 * 2 - 2 + 5 and ids.shape == (len(ms), 2)
     assert (1, 2) not in {tuple(i) for i in ids}
     x = np.zeros(9)
@@ -88,7 +113,7 @@ def test_tight_measurements_match_the_radio_geometry():
             assert m.z[0] == pytest.approx(SPEED_OF_LIGHT * meas.toa_s[e, b])
             assert sd[0] == pytest.approx(SPEED_OF_LIGHT * STD_TOA_S)
     with pytest.raises(InputError, match="fusion.use"):
-        F.tight_measurements(meas, ("rssi",))
+        tight_measurements(meas, ("rssi",))
 
 
 def test_angle_without_information_is_not_fused_but_its_range_is():
@@ -98,8 +123,8 @@ def test_angle_without_information_is_not_fused_but_its_range_is():
     _, gt = drive()
     meas = synthetic_radio(rng, gt, gt.t_s[:3], nlos_p=0.0)
     meas.std_aoa_phi_rad[1, 0] = 3.3e13
-    meas.std_aoa_theta_rad[2, 1] = F.MAX_ANGLE_STD_RAD * 1.01
-    ms, ids = F.tight_measurements(meas, ("toa", "aoa"))
+    meas.std_aoa_theta_rad[2, 1] = MAX_ANGLE_STD_RAD * 1.01
+    ms, ids = tight_measurements(meas, ("toa", "aoa"))
     kinds = {(int(e), int(b), m.model.kind) for m, (e, b) in zip(ms, ids)}
     assert (1, 0, "aoa") not in kinds and (2, 1, "aoa") not in kinds
     assert (1, 0, "toa") in kinds and (2, 1, "toa") in kinds
@@ -114,23 +139,22 @@ def test_fuse_gates_nlos_links_scored_against_labels():
     truth, gt = drive()
     meas = synthetic_radio(rng, gt, np.round(np.arange(0.05, 30, 0.2), 3))
     vo = simulate_vo(rng, truth, gt.t_s, scale_error=1.1)
-    cfg = scenario(init={"scale_std": 0.3}).fusion
-    out = F.fuse(meas, no_fixes(meas), vo, gt, cfg, np.random.default_rng(2), known_z=1.5)
+    out = fuse(meas, no_fixes(meas), vo, gt, scenario(init={"scale_std": 0.3}), known_z=1.5)
     log = out.gate_log
     radio = log[log.bs.isin(["a", "b", "c"])]
     # every link's log row carries that link's true label
     for _, r in radio.sample(40, random_state=0).iterrows():
         assert r.los == bool(meas.los[r.epoch, "abc".index(r.bs)])
-    s = F.gate_scores(log)["all"]
+    s = gate_scores(log)["all"]
     assert s["precision"] > 0.85 and s["recall"] > 0.85, s
     m_f, m_s = compare(gt, out.fused), compare(gt, out.smoothed)
     assert m_f["p90_m"] < 0.5 and m_s["ate_rmse_m"] < m_f["ate_rmse_m"]
     assert out.info["scale_final"] == pytest.approx(1 / 1.1, abs=0.01)
-    c = F.consistency(gt, out.result, times=out.fused.t_s)
+    c = consistency(gt, out.result, times=out.fused.t_s)
     assert 1.0 < c["nees_pos"]["mean"] < 6.0, c
     # without the gate the NLOS links wreck the estimate
-    open_cfg = scenario(gate_probability=None, recover_after_s=None, init={"scale_std": 0.3}).fusion
-    bad = F.fuse(meas, no_fixes(meas), vo, gt, open_cfg, np.random.default_rng(2), known_z=1.5)
+    open_scn = scenario(gate_probability=None, recover_after_s=None, init={"scale_std": 0.3})
+    bad = fuse(meas, no_fixes(meas), vo, gt, open_scn, known_z=1.5)
     assert compare(gt, bad.fused)["p90_m"] > 3 * m_f["p90_m"]
 
 
@@ -146,16 +170,14 @@ def test_loose_mode_uses_position_fixes():
                           np.zeros((len(t), 3), bool), np.full(len(t), np.nan), np.ones(len(t)),
                           np.ones(len(t), int))
     meas = synthetic_radio(rng, gt, t, nlos_p=0.0)
-    cfg = scenario(mode="loose").fusion
-    out = F.fuse(meas, fixes, simulate_vo(rng, truth, gt.t_s), gt, cfg, np.random.default_rng(0),
-                 known_z=1.5)
+    out = fuse(meas, fixes, simulate_vo(rng, truth, gt.t_s), gt, scenario(mode="loose"),
+               known_z=1.5)
     assert set(out.gate_log.kind) == {"position"}
     assert compare(gt, out.fused)["ate_rmse_m"] < 0.3      # better than the 0.42 m fixes
     # started from the radio: at the first fix, heading from the fixes' first 5 m
-    cfg = scenario(mode="loose", init={"source": "radio"}).fusion
     fixes.valid[:3] = False
-    out = F.fuse(meas, fixes, simulate_vo(rng, truth, gt.t_s), gt, cfg, np.random.default_rng(0),
-                 known_z=1.5)
+    out = fuse(meas, fixes, simulate_vo(rng, truth, gt.t_s), gt,
+               scenario(mode="loose", init={"source": "radio"}), known_z=1.5)
     assert out.info["t0_s"] == pytest.approx(t[3])
     assert not out.fused.valid[:3].any() and out.fused.valid[3:].all()
     assert compare(gt, out.fused)["ate_rmse_m"] < 0.5
@@ -163,9 +185,6 @@ def test_loose_mode_uses_position_fixes():
 
 def test_vo_file_stage_camera_frame(tmp_path):
     """A noise-free camera-pose TUM file dead-reckons exactly onto ground truth."""
-    from isac_sim.camera.model import mount_transform
-    from isac_sim.scenario import CameraMount
-
     _, gt = drive()
     Tbc = mount_transform(CameraMount(position_m=(1.0, 0.2, 0.3), pitch_deg=5.0))
     T = gt.T_world_body @ Tbc
@@ -177,12 +196,12 @@ def test_vo_file_stage_camera_frame(tmp_path):
     scn = parse_scenario({"name": "t", "radio": {"base_stations": [{"name": "a", "position": [0, 0, 10]}]},
                           "camera": {"mount": {"position_m": [1.0, 0.2, 0.3], "pitch_deg": 5.0}},
                           "vo": {"method": "file", "path": str(path), "time_offset_s": -100.0}})
-    vs = F.vo_stage(scn, None, gt, cache_dir=tmp_path)
+    vs = vo_stage(context(scn, gt), None)
     np.testing.assert_allclose(vs.trajectory.pos_m, gt.pos_m, atol=1e-6)
     assert compare(gt, vs.trajectory)["ate_rmse_m"] < 1e-6
     bad = scn.model_copy(update={"vo": scn.vo.model_copy(update={"time_offset_s": 0.0})})
     with pytest.raises(InputError, match=r"vo.path: VO file .* overlap"):
-        F.vo_stage(bad, None, gt, cache_dir=tmp_path)
+        vo_stage(context(bad, gt), None)
     with pytest.raises(InputError, match="vo.path"):
         parse_scenario({"name": "t", "radio": {"base_stations": [{"name": "a", "position": [0, 0, 10]}]},
                         "vo": {"method": "file"}})
@@ -190,16 +209,13 @@ def test_vo_file_stage_camera_frame(tmp_path):
 
 def test_camera_vo_result_to_body_increments():
     truth, gt = drive()
-    from isac_sim.camera.model import mount_transform
-    from isac_sim.scenario import CameraMount
-
     Tbc = mount_transform(CameraMount())
     Tc = gt.T_world_body @ Tbc
     T_rel_cam = se3_inv(Tc[:-1]) @ Tc[1:]
     cov = np.tile(np.diag([1e-4, 1e-4, 4e-4, 1e-6, 1e-6, 1e-6]), (len(T_rel_cam), 1, 1))
     valid = np.ones(len(T_rel_cam), bool)
     valid[7] = False
-    inc = F.vo_increments_from_camera(gt.t_s, T_rel_cam, cov, valid, Tbc)
+    inc = vo_increments_from_camera(gt.t_s, T_rel_cam, cov, valid, Tbc)
     want = se3_inv(gt.T_world_body[:-1]) @ gt.T_world_body[1:]
     np.testing.assert_allclose(inc.T_rel[valid], want[valid], atol=1e-9)
     # camera z (forward) variance lands on body x, plus the lever arm (0.1 m up) times the
@@ -211,17 +227,11 @@ def test_camera_vo_result_to_body_increments():
 def test_vo_step_nees_is_six_for_a_calibrated_vo_and_scales_with_overconfidence():
     truth, gt = drive()
     vo = simulate_vo(np.random.default_rng(4), truth, gt.t_s)
-    s = F.vo_step_nees(gt, vo)
+    s = vo_step_nees(gt, vo)
     assert s["mean_lo"] * 0.9 <= s["mean"] <= s["mean_hi"] * 1.1, s
-    over = F.vo_step_nees(gt, F.scale_covariance(vo, 0.01))
+    over = vo_step_nees(gt, scale_covariance(vo, 0.01))
     assert over["mean"] == pytest.approx(100 * s["mean"], rel=1e-9)
 
 
 def test_schema_process_noise_mirrors_the_library_defaults():
-    from dataclasses import asdict
-
-    from fusion import ProcessNoise
-
-    from isac_sim.scenario import FusionProcessNoise
-
     assert FusionProcessNoise().model_dump() == asdict(ProcessNoise())

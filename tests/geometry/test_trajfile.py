@@ -1,4 +1,5 @@
-"""KITTI / TUM trajectory files: round trips, missing-epoch hold, and every rejection path."""
+"""isac_sim.geometry.trajfile: KITTI / TUM round trips, missing-epoch hold, the validation rules
+(rotations re-orthonormalised within 1e-3, rejected beyond) and every rejection path."""
 
 from __future__ import annotations
 
@@ -11,10 +12,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from isac_sim.errors import InputError
-from isac_sim.poses import Trajectory, se3
-from isac_sim.trajio import (
+from isac_sim.geometry.errors import InputError
+from isac_sim.geometry.lie import se3
+from isac_sim.geometry.trajectory import Trajectory
+from isac_sim.geometry.trajfile import (
+    EXACT_TOL,
+    ORTHONORMAL_TOL,
     detect_format,
+    read_poses,
     read_kitti_poses_file,
     read_trajectory,
     read_tum_trajectory_file,
@@ -95,6 +100,79 @@ def test_comments_and_blank_lines_are_skipped(tmp_path):
 
 
 # --------------------------------------------------------------------------------------------
+# the rotation rule: as written when orthonormal to EXACT_TOL, nearest rotation within
+# ORTHONORMAL_TOL, rejected beyond
+
+
+@HYP
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 10), digits=st.integers(4, 9))
+def test_rounded_rotations_are_accepted_and_re_orthonormalised(seed, n, digits):
+    # the devkit prints six significant digits: such files pass, with exact rotations back
+    T = random_poses(np.random.default_rng(seed), n)
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "r.kitti"
+        f.write_text("".join(" ".join(f"{v:.{digits}g}" for v in M[:3].ravel()) + "\n" for M in T))
+        written = np.loadtxt(f, ndmin=2).reshape(-1, 3, 4)
+        back = read_kitti_poses_file(f)
+    R = back[:, :3, :3]
+    np.testing.assert_allclose(np.swapaxes(R, 1, 2) @ R, np.broadcast_to(np.eye(3), R.shape),
+                               atol=1e-12)
+    assert (np.linalg.det(R) > 0).all()
+    np.testing.assert_allclose(R, T[:, :3, :3], atol=10 ** (1 - digits))
+    np.testing.assert_array_equal(back[:, :3, 3], written[:, :, 3])  # translations as written
+    # the nearest rotation (SVD polar factor): the closest orthonormal matrix to what is written
+    U, _, Vt = np.linalg.svd(written[:, :, :3])
+    np.testing.assert_allclose(R, U @ Vt, atol=1e-15)
+
+
+def test_orthonormal_rotations_come_back_bit_for_bit(tmp_path):
+    T = random_poses(np.random.default_rng(9), 20)
+    dev = np.abs(np.swapaxes(T[:, :3, :3], 1, 2) @ T[:, :3, :3] - np.eye(3)).max()
+    assert 0 < dev <= EXACT_TOL          # round-off only: not projected
+    write_kitti_poses_file(tmp_path / "a.kitti", T)
+    assert np.array_equal(read_kitti_poses_file(tmp_path / "a.kitti"), T)
+
+
+@pytest.mark.parametrize("eps, ok", [(0.4e-3, True), (0.6e-3, False)])
+def test_orthonormality_tolerance_is_the_documented_one(tmp_path, eps, ok):
+    # R = diag(1 + eps, 1, 1): |R^T R - I| = 2 eps + eps^2
+    f = tmp_path / "t.kitti"
+    f.write_text(f"{1 + eps!r} 0 0 0 0 1 0 0 0 0 1 0\n")
+    assert ORTHONORMAL_TOL == 1e-3
+    if ok:
+        np.testing.assert_allclose(read_kitti_poses_file(f)[0], np.eye(4), atol=0)
+    else:
+        with pytest.raises(InputError, match="not orthonormal"):
+            read_kitti_poses_file(f)
+
+
+def test_readers_raise_the_callers_error_class(tmp_path):
+    class MyError(InputError):
+        pass
+
+    f = tmp_path / "x.kitti"
+    f.write_text("1 0 0 0 0 1 0 0 0 0 1\n")
+    for read in (read_kitti_poses_file, read_tum_trajectory_file, read_trajectory,
+                 detect_format, read_poses):
+        with pytest.raises(MyError) as e:
+            read(f, error=MyError)
+        assert e.value.field == f"{f}:1"
+
+
+def test_read_poses_reads_either_format_once(tmp_path):
+    T = random_poses(np.random.default_rng(5), 4)
+    k, m = write_trajectory(tmp_path, "x", Trajectory(np.arange(4) * 0.5, T))
+    fmt, t, TT = read_poses(k)
+    assert fmt == "kitti" and t is None and np.array_equal(TT, T)
+    fmt, t, TT = read_poses(m)
+    assert fmt == "tum" and np.array_equal(t, np.arange(4) * 0.5)
+    np.testing.assert_allclose(TT, T, atol=1e-12)
+    with pytest.raises(InputError) as e:
+        read_poses(k, format="euroc")
+    assert e.value.field == "format"
+
+
+# --------------------------------------------------------------------------------------------
 # missing epochs
 
 
@@ -168,6 +246,7 @@ GOOD_TUM = "0.0 0 0 0 0 0 0 1"
     ("kitti", f"{GOOD_KITTI}\n1 0 0 nan 0 1 0 0 0 0 1 0\n", 2, "nan or inf"),
     ("kitti", f"{GOOD_KITTI}\n1 0 0 0 0 1 0 0 0 0 1 1e999\n", 2, "nan or inf"),
     ("kitti", f"{GOOD_KITTI}\n1.001 0 0 0 0 1 0 0 0 0 1 0\n", 2, "not orthonormal"),
+    ("kitti", f"{GOOD_KITTI}\n1.0006 0 0 0 0 1 0 0 0 0 1 0\n", 2, "= 0.0012 > 0.001"),
     ("kitti", "2 0 0 0 0 2 0 0 0 0 2 0\n", 1, "not orthonormal"),
     ("kitti", "1e300 0 0 0 0 1 0 0 0 0 1 0\n", 1, "not orthonormal"),
     ("kitti", f"# c\n{GOOD_KITTI}\n1 0 0 0 0 1 0 0 0 0 -1 0\n", 3, "reflection"),
@@ -306,7 +385,7 @@ def test_random_number_rows_parse_or_raise_input_error(row):
     # accepted: only a finite pose line of the right width, and then it is a proper pose
     assert len(row) in (8, 12) and np.isfinite(row).all()
     R = tr.T_world_body[0, :3, :3]
-    assert np.abs(R.T @ R - np.eye(3)).max() <= 1e-4 and np.linalg.det(R) > 0
+    assert np.abs(R.T @ R - np.eye(3)).max() <= 1e-12 and np.linalg.det(R) > 0
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,183 @@
+"""The fusion stage: the EKF (and RTS smoother) over VO increments and radio measurements.
+
+``fusion_stage(ctx, radio, vo)`` builds the filter's inputs (:mod:`.fusion_inputs`), its start
+state, runs :func:`fusion.run_filter` and returns fused / smoothed
+:class:`~isac_sim.geometry.Trajectory` objects at the radio epochs and the gate log: one row per
+gate decision, joined to its measurement by id, with the ray tracer's true LOS label and bias
+(for scoring only: no gate reads them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from fusion import (FilterConfig, FilterResult, GateConfig, ProcessNoise, StateLayout, rts_smooth,
+                    run_filter, wrap_angle)
+
+from ..geometry import InputError, Trajectory, pose_from_xyz_yaw
+from ..radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
+from .context import RunContext, scenario_input_error
+from .fusion_inputs import FIX_ID, loose_measurements, tight_measurements
+from .radio import RadioResult
+from .vo import VOStageResult
+
+GATE_LOG_COLUMNS = ["t_s", "epoch", "bs", "kind", "nis", "dof", "threshold", "accepted",
+                    "weight", "forced", "los", "bias_m"]
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """What the fusion stage returns. Trajectories are at the radio epochs.
+
+    ``result`` / ``smoothed_result``: the :class:`fusion.FilterResult` of the causal filter and
+    of the RTS smoother (None without one); ``gate_log``: one row per radio gate decision
+    (:data:`GATE_LOG_COLUMNS`); ``info``: start time, state names, counts, final scale.
+    """
+
+    fused: Trajectory
+    smoothed: Trajectory | None
+    result: FilterResult
+    smoothed_result: FilterResult | None
+    gate_log: pd.DataFrame
+    info: dict = field(default_factory=dict)
+
+
+def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | None,
+                  layout: StateLayout, rng: np.random.Generator
+                  ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Return the filter's start ``(t0_s, x0 (n,), P0 (n, n))`` for ``fusion.init``.
+
+    ``source: truth``: the true pose and velocity at the first ground-truth epoch plus an error
+    drawn from the stated P0 (an honest start); ``source: radio``: the first radio fix, heading
+    and speed from the first fix at least ``min_baseline_m`` away.
+    """
+    ini = cfg.init
+    n = layout.dim
+    sd = np.zeros(n)
+    sd[0:3] = ini.pos_std_m
+    sd[3] = np.deg2rad(ini.yaw_std_deg)
+    sd[4:7] = ini.speed_std_mps
+    sd[6] = min(ini.speed_std_mps, 0.5)
+    sd[7] = 0.2
+    sd[8] = ini.scale_std
+    if layout.clock:
+        sd[9] = 1.0e3
+    x0 = np.zeros(n)
+    if ini.source == "truth":
+        t0 = float(gt.t_s[0])
+        g = gt.interpolate(np.array([t0, t0 + 0.1]))
+        x0[0:3] = g.pos_m[0]
+        x0[3] = g.yaw_rad[0]
+        x0[4:7] = (g.pos_m[1] - g.pos_m[0]) / 0.1
+        x0[:7] += rng.normal(0.0, sd[:7])       # an honest start: drawn from the stated P0
+        x0[3] = wrap_angle(x0[3])
+    else:
+        idx = np.flatnonzero(fixes.valid)
+        if len(idx) == 0:
+            raise InputError("fusion.init.source", "radio: no radio fix to start from",
+                             "use init.source: truth")
+        e0 = idx[0]
+        p0 = fixes.pos_m[e0]
+        far = idx[np.linalg.norm(fixes.pos_m[idx] - p0, axis=1) >= ini.min_baseline_m]
+        if len(far) == 0:
+            raise InputError("fusion.init.min_baseline_m", "radio: the fixes never move that far",
+                             "lower init.min_baseline_m or use init.source: truth")
+        d = fixes.pos_m[far[0]] - p0
+        t0 = float(fixes.t_s[e0])
+        x0[0:3] = p0
+        if known_z is not None:
+            x0[2] = known_z
+        x0[3] = np.arctan2(d[1], d[0])
+        x0[4:7] = d / max(fixes.t_s[far[0]] - t0, 1e-3)
+        sd[0:3] = np.maximum(np.sqrt(np.clip(np.diag(fixes.cov_m2[e0]), 0, None)), ini.pos_std_m)
+        sd[3] = max(sd[3], np.deg2rad(15.0))
+    x0[8] = ini.scale
+    return t0, x0, np.diag(sd ** 2)
+
+
+def states_to_trajectory(t_s: np.ndarray, x: np.ndarray) -> Trajectory:
+    """Return level poses from filter states ``x (N, n)`` (NaN rows stay NaN)."""
+    return Trajectory(t_s, pose_from_xyz_yaw(x[:, 0:3], x[:, 3]))
+
+
+def _at_epochs(r: FilterResult, t_s: np.ndarray, t0: float, dim: int) -> Trajectory:
+    """The filter's states at the radio epochs ``t_s`` (NaN before its start ``t0``)."""
+    x = np.full((len(t_s), dim), np.nan)
+    keep = t_s >= t0 - 1e-9
+    x[keep] = r.x[r.at(t_s[keep])]
+    return states_to_trajectory(t_s, x)
+
+
+def gate_log(res: FilterResult, ids: np.ndarray, meas: RadioMeasurements,
+             fixes: PositionFixes) -> pd.DataFrame:
+    """Return one row per radio gate decision of ``res``, with the true LOS label and bias of
+    the link its measurement came from (``ids[measurement_id] = (epoch, bs)``). A position fix
+    counts as LOS only when every link it used was LOS; height aiding has no label."""
+    rows = []
+    for g in res.gates:
+        if g.kind == "vo":
+            continue
+        e, b = ids[g.measurement_id]
+        los = bool(meas.los[e, b]) if b >= 0 else None
+        if b == FIX_ID:
+            used = meas.valid[e] & ~fixes.rejected[e]
+            los = bool(np.all(meas.los[e][used]))
+        rows.append(dict(t_s=g.t_s, epoch=int(e), bs=g.source, kind=g.kind, nis=g.nis, dof=g.dof,
+                         threshold=g.threshold, accepted=g.accepted, weight=g.weight,
+                         forced=g.forced, los=los,
+                         bias_m=float(meas.bias_m[e, b]) if b >= 0 else np.nan))
+    return pd.DataFrame(rows, columns=GATE_LOG_COLUMNS)
+
+
+def fusion_stage(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None
+                 ) -> FusionResult | None:
+    """Return the fused estimate of run ``ctx`` (None when ``fusion.enabled`` is false).
+
+    VO increments drive the prediction (without VO, a constant-velocity model carries the state
+    between radio epochs); ground truth is read only for ``init.source: truth``. Timings
+    ``fusion_s`` (filter) and ``smoother_s``.
+    """
+    scn = ctx.scenario
+    cfg = scn.fusion
+    if not cfg.enabled:
+        return None
+    meas, fixes = radio.meas, radio.fixes
+    with ctx.timed("fusion_s"):
+        use = tuple(cfg.use)
+        layout = StateLayout(clock=cfg.mode == "tight" and "tdoa" in use)
+        if cfg.mode == "tight":
+            ms, ids = tight_measurements(meas, use, known_z=ctx.known_z,
+                                         height_std_m=cfg.height_aiding_std_m)
+        else:
+            ms, ids = loose_measurements(fixes, known_z=ctx.known_z,
+                                         height_std_m=cfg.height_aiding_std_m)
+        t0, x0, P0 = initial_state(cfg, ctx.gt, fixes, ctx.known_z, layout, ctx.rng("fusion"))
+        clock_std_s = scn.radio.measurement.clock_offset_std_s
+        filt = FilterConfig(
+            layout=layout,
+            # the schema mirrors fusion.ProcessNoise field by field (fusion may not import it)
+            noise=ProcessNoise(**cfg.process_noise.model_dump()),
+            gate=GateConfig(probability=cfg.gate_probability, huber=cfg.huber,
+                            huber_k=cfg.huber_k, recover_after_s=cfg.recover_after_s),
+            clock_model="white" if clock_std_s > 0 else "random_walk",
+            clock_prior_std_m=max(5.0 * SPEED_OF_LIGHT * clock_std_s, 1.0), order="nis")
+        t_out = meas.t_s[meas.t_s >= t0 - 1e-9]
+        try:
+            res = run_filter(x0, P0, t0, vo=vo.increments if vo is not None else None,
+                             measurements=ms, t_out=t_out, t_end_s=float(meas.t_s[-1]),
+                             config=filt)
+        except ValueError as e:
+            raise scenario_input_error("fusion", e) from None
+    with ctx.timed("smoother_s"):
+        sm = rts_smooth(res) if cfg.smoother == "rts" else None
+    info = dict(t0_s=t0, layout=layout.names, num_measurements=len(ms),
+                vo_steps=int(res.vo_step.sum()), steps=len(res.t_s),
+                scale_final=float(res.x[-1, 8]), scale_final_std=float(np.sqrt(res.P[-1, 8, 8])))
+    return FusionResult(fused=_at_epochs(res, meas.t_s, t0, layout.dim),
+                        smoothed=_at_epochs(sm, meas.t_s, t0, layout.dim) if sm is not None
+                        else None,
+                        result=res, smoothed_result=sm, gate_log=gate_log(res, ids, meas, fixes),
+                        info=info)

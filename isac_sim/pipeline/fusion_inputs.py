@@ -1,0 +1,116 @@
+"""Radio results as the fusion library's inputs: per-link measurements or position fixes.
+
+``fusion/`` knows nothing of the simulator. Tight coupling turns each detected link of
+:class:`~isac_sim.radio.measurements.RadioMeasurements` into ToA / TDoA / AoA / AoD
+:class:`fusion.Measurement` objects; loose coupling turns each
+:class:`~isac_sim.radio.measurements.PositionFixes` fix into one position measurement. Every
+measurement carries its index in the returned list as its id, and ``ids[i]`` says which
+``(epoch, base station)`` it came from: ``bs >= 0`` a link, ``-1`` the height aiding of that
+epoch, ``-2`` a position fix.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from fusion import AoA, AoD, Measurement, PositionFix, TDoA, ToA
+
+from ..geometry import InputError
+from ..radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
+
+MAX_ANGLE_STD_RAD = 0.5
+"""Angle measurements with a larger std (about 29 deg) are not fused: they carry no information."""
+
+#: ``ids`` codes in the base-station column that are not a base station.
+HEIGHT_ID, FIX_ID = -1, -2
+
+
+def _angle_cov(s_t, s_p, corr):
+    c = corr * s_t * s_p
+    return np.array([[s_t * s_t, c], [c, s_p * s_p]])
+
+
+def _height(t: float, known_z: float, height_std_m: float, mid: int) -> Measurement:
+    return Measurement(t, PositionFix(np.array([[height_std_m ** 2]]), dims=(2,),
+                                      source="height"), np.array([known_z]), track=False, id=mid)
+
+
+def _range_model(u: str, meas: RadioMeasurements, e: int, b: int):
+    """Return ``(model, z)`` of a ToA/TDoA of link ``(e, b)``, or None when it is not usable."""
+    z, sd = SPEED_OF_LIGHT * meas.toa_s[e, b], SPEED_OF_LIGHT * meas.std_toa_s[e, b]
+    if not (np.isfinite(z) and np.isfinite(sd) and sd > 0):
+        return None
+    src = meas.bs_names[b]
+    return (ToA if u == "toa" else TDoA)(meas.bs_pos_m[b], sd, source=src), np.array([z])
+
+
+def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int):
+    """Return ``(model, z)`` of an AoA/AoD of link ``(e, b)``, or None when it is not usable."""
+    zz = np.array([getattr(meas, f"{u}_theta_rad")[e, b], getattr(meas, f"{u}_phi_rad")[e, b]])
+    C = _angle_cov(getattr(meas, f"std_{u}_theta_rad")[e, b],
+                   getattr(meas, f"std_{u}_phi_rad")[e, b], getattr(meas, f"corr_{u}")[e, b])
+    # An estimate at the array's end-fire edge (e.g. a path from behind the panel, mirrored by
+    # the planar array) has an unobservable azimuth: its std runs to 1e13 rad, which carries no
+    # information and makes S singular.
+    if not (np.isfinite(zz).all() and np.isfinite(C).all()) or \
+            np.linalg.eigvalsh(C).min() <= 0 or np.sqrt(np.diag(C)).max() > MAX_ANGLE_STD_RAD:
+        return None
+    src = meas.bs_names[b]
+    s = meas.bs_pos_m[b]
+    return (AoA(s, meas.bs_rot[b], C, source=src) if u == "aoa" else AoD(s, C, source=src)), zz
+
+
+def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
+                       known_z: float | None = None, height_std_m: float | None = None
+                       ) -> tuple[list[Measurement], np.ndarray]:
+    """Return per-link measurements and their ``(epoch, bs)`` ids ``(M, 2)``.
+
+    ``use`` picks observables: ``toa`` (range ``c toa``), ``tdoa`` (the same pseudorange with the
+    clock-bias state), ``aoa`` (at the BS array), ``aod`` (at the UE, body frame). Links with
+    non-finite values or stds are skipped. With ``known_z`` and ``height_std_m`` a height
+    measurement per epoch is added (id ``(epoch, -1)``).
+    """
+    for u in use:
+        if u not in ("toa", "tdoa", "aoa", "aod"):
+            raise InputError("fusion.use", f"unknown observable {u!r}", "use toa, tdoa, aoa or aod")
+    out, ids = [], []
+    E, _ = meas.valid.shape
+    for e in range(E):
+        t = float(meas.t_s[e])
+        for b in np.flatnonzero(meas.valid[e]):
+            for u in use:
+                got = _range_model(u, meas, e, b) if u in ("toa", "tdoa") else \
+                    _angle_model(u, meas, e, b)
+                if got is None:
+                    continue
+                out.append(Measurement(t, got[0], got[1], id=len(out)))
+                ids.append((e, b))
+        if known_z is not None and height_std_m is not None:
+            out.append(_height(t, known_z, height_std_m, len(out)))
+            ids.append((e, HEIGHT_ID))
+    return out, np.array(ids, dtype=int).reshape(-1, 2)
+
+
+def loose_measurements(fixes: PositionFixes, *, known_z: float | None = None,
+                       height_std_m: float | None = None) -> tuple[list[Measurement], np.ndarray]:
+    """Return one position-fix measurement per valid fix (``(epoch, -2)`` ids), 2-D where the
+    fix's height was taken as known (zero row in its covariance), plus the height measurement."""
+    out, ids = [], []
+    for e in np.flatnonzero(fixes.valid):
+        C = fixes.cov_m2[e]
+        dims = [d for d in range(3) if C[d, d] > 0]
+        Cd = C[np.ix_(dims, dims)]
+        if not (np.isfinite(Cd).all() and np.isfinite(fixes.pos_m[e, dims]).all()) or \
+                np.linalg.eigvalsh(Cd).min() <= 0:
+            continue
+        t = float(fixes.t_s[e])
+        out.append(Measurement(t, PositionFix(Cd, dims=dims, source="fix",
+                                              num_sources=int(fixes.num_bs[e])),
+                               fixes.pos_m[e, dims], id=len(out)))
+        ids.append((e, FIX_ID))
+        if known_z is not None and height_std_m is not None and 2 not in dims:
+            out.append(_height(t, known_z, height_std_m, len(out)))
+            ids.append((e, HEIGHT_ID))
+    return out, np.array(ids, dtype=int).reshape(-1, 2)

@@ -1,0 +1,126 @@
+"""The geometric measurement model: ray-traced first paths become noisy ToA / AoA / AoD.
+
+Per epoch and base station the receiver sees the earliest path whose post-processing SNR
+clears ``measurement.detection_snr_db``. Its true delay and angles (so an NLOS first path keeps
+its reflection bias, as a real receiver's would) get zero-mean Gaussian errors whose standard
+deviations are the Cramér-Rao bounds at that path's SNR, bandwidth and arrays
+(:mod:`isac_sim.radio.crlb`), combined in quadrature with the configured hardware floors.
+
+Link budget (:mod:`isac_sim.radio.link_budget`): delay estimation sees the post-processing SNR
+``SNR · N · M_bs · M_ue`` (the ``snr_db`` reported); angle estimation at the BS uses every BS
+element separately (the CRLB sums over them) with the UE's beamforming gain, per element
+``SNR · N · M_ue``; at the UE the roles swap.
+
+Registered as ``geometric``: ``GeometricModel(radio)(table, rng)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .crlb import angle_std_corr, toa_std_s, upa_angle_cov
+from .link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, \
+    with_angle_floor
+from .measurement_model import MeasurementModel, register_measurement_model
+from .measurements import SPEED_OF_LIGHT, RadioMeasurements
+from .models import unit_vector
+from .trace import PathTable
+
+
+def _local_angles(k_world: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Zenith/azimuth [rad] of world directions ``(..., 3)`` in frames ``R (..., 3, 3)``."""
+    d = np.einsum("...ji,...j->...i", R, k_world)
+    return np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), np.arctan2(d[..., 1], d[..., 0])
+
+
+def _draw_angles(rng, theta, phi, cov):
+    """Add correlated Gaussian errors with covariances ``cov (..., 2, 2)`` (inf-safe)."""
+    finite = np.all(np.isfinite(cov), axis=(-2, -1))
+    safe = np.where(finite[..., None, None], cov, np.eye(2))
+    L = np.linalg.cholesky(safe + 1e-30 * np.eye(2))
+    z = rng.standard_normal(theta.shape + (2,))
+    e = np.einsum("...ij,...j->...i", L, z)
+    th = np.where(finite, theta + e[..., 0], np.nan)
+    ph = np.where(finite, np.angle(np.exp(1j * (phi + e[..., 1]))), np.nan)
+    return th, ph
+
+
+@register_measurement_model("geometric")
+class GeometricModel(MeasurementModel):
+    """Truth plus Gaussian errors at the Cramér-Rao bounds of each link's first path.
+
+    Configured from a radio configuration (:class:`isac_sim.scenario.RadioConfig`): its link
+    budget, arrays and ``measurement`` section (detection SNR, floors, clock offset).
+    """
+
+    def __init__(self, radio):
+        super().__init__(radio)
+        self.budget = LinkBudget.from_radio(radio)
+
+    def __call__(self, table: PathTable, rng: np.random.Generator) -> RadioMeasurements:
+        """Return noisy first-path measurements for every (epoch, base station) link.
+
+        Draws from ``rng`` in a fixed order: clock offsets ``(E,)`` (when
+        ``clock_offset_std_s > 0``), ToA ``(E, B)``, AoA ``(E, B, 2)``, AoD ``(E, B, 2)``.
+        """
+        radio, lb = self.radio, self.budget
+        m = radio.measurement
+        E, B = table.num_epochs, len(table.bs_names)
+        df = table.paths
+        m_ue, m_bs, n_sc = lb.ue_elements, lb.bs_elements, lb.num_subcarriers
+
+        snr_elem_db = lb.element_snr_db(df["power_db"].to_numpy())
+        snr_post_db = lb.post_snr_db(snr_elem_db, df["bs"].to_numpy())
+        # earliest detected path per link (rows are sorted by epoch, bs, tau)
+        first = first_detected_paths(df, snr_post_db >= m.detection_snr_db, (E, B),
+                                     snr_post_db=snr_post_db, snr_elem_db=snr_elem_db)
+        valid = first.valid
+        tau = first.grid(first.column("tau_s"))
+        snr_db = first.grid(first.column("snr_post_db"))
+        snr_elem = first.grid(10 ** (first.column("snr_elem_db") / 10))
+        los = first.grid(first.column("los"), False, bool)
+
+        # true angles of the first path in the array frames (downlink departure = uplink AoA
+        # at the BS)
+        k_bs = first.grid(unit_vector(first.column("theta_t"), first.column("phi_t")))
+        k_ue = first.grid(unit_vector(first.column("theta_r"), first.column("phi_r")))
+        th_bs, ph_bs = _local_angles(k_bs, table.bs_rot[None, :, :, :])
+        th_ue, ph_ue = _local_angles(k_ue, table.ue_rot[:, None, :, :])
+
+        # Cramér-Rao standard deviations at each link's SNR
+        std_toa = toa_std_with_floors(toa_std_s(10 ** (snr_db / 10), radio.bandwidth_hz,
+                                                num_subcarriers=n_sc), m.min_std_toa_s)
+        cov_bs = np.full((E, B, 2, 2), np.inf)
+        for b, bs in enumerate(radio.base_stations):
+            a = bs.array
+            cov_bs[:, b] = upa_angle_cov(th_bs[:, b], ph_bs[:, b], a.rows, a.cols,
+                                         a.spacing_wavelengths, snr_elem[:, b] * n_sc * m_ue)
+        ua = radio.ue_array
+        cov_ue = upa_angle_cov(th_ue, ph_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
+                               snr_elem * n_sc * m_bs[None, :])
+        cov_bs = with_angle_floor(cov_bs, m.min_std_angle_rad)
+        cov_ue = with_angle_floor(cov_ue, m.min_std_angle_rad)
+
+        # draws: one stream, fixed order (clock, toa, aoa, aod) so a seed fixes every number
+        clock = (rng.normal(0.0, m.clock_offset_std_s, E) if m.clock_offset_std_s > 0
+                 else np.zeros(E))
+        toa = tau + clock[:, None] + rng.standard_normal((E, B)) * np.where(valid, std_toa, 0.0)
+        aoa_t, aoa_p = _draw_angles(rng, th_bs, ph_bs, cov_bs)
+        aod_t, aod_p = _draw_angles(rng, th_ue, ph_ue, cov_ue)
+
+        s_at, s_ap, c_a = angle_std_corr(cov_bs)
+        s_dt, s_dp, c_d = angle_std_corr(cov_ue)
+        dist = np.linalg.norm(table.ue_pos_m[:, None, :] - table.bs_pos_m[None, :, :], axis=-1)
+
+        def mask(x):
+            return np.where(valid, x, np.nan)
+
+        return RadioMeasurements(
+            t_s=table.t_s, bs_names=tuple(table.bs_names), bs_pos_m=table.bs_pos_m,
+            bs_rot=table.bs_rot, valid=valid, toa_s=mask(toa),
+            aoa_theta_rad=mask(aoa_t), aoa_phi_rad=mask(aoa_p),
+            aod_theta_rad=mask(aod_t), aod_phi_rad=mask(aod_p),
+            std_toa_s=mask(std_toa), std_aoa_theta_rad=mask(s_at), std_aoa_phi_rad=mask(s_ap),
+            corr_aoa=mask(c_a), std_aod_theta_rad=mask(s_dt), std_aod_phi_rad=mask(s_dp),
+            corr_aod=mask(c_d), snr_db=mask(snr_db), los=los & valid, clock_offset_s=clock,
+            bias_m=mask(SPEED_OF_LIGHT * tau - dist))

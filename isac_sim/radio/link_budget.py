@@ -1,0 +1,151 @@
+"""The link budget every measurement model shares: noise, SNRs, array gains, floors, first paths.
+
+Uplink by reciprocity (identical to the traced downlink). For one traced path of power
+``|a|²`` (the ray-traced path gain including the element patterns, ``power_db`` in dB):
+
+* thermal noise ``N0 = k T B F`` [dBm] over the signal bandwidth ``B`` (:func:`noise_power_dbm`);
+* per-sample SNR at one element pair ``SNR = P_tx |a|² / N0`` (:meth:`LinkBudget.element_snr_db`);
+* post-processing SNR after integrating one OFDM symbol of ``N`` subcarriers and beamforming
+  both arrays ``SNR_post = SNR · N · M_bs · M_ue`` (:meth:`LinkBudget.post_snr_db`; the signal
+  model's comb grid keeps ``K · boost = N``, :meth:`LinkBudget.path_snr_post`);
+* hardware limits as standard-deviation floors added in quadrature (:func:`toa_std_with_floors`,
+  :func:`with_angle_floor`);
+* the *first detected path* of a link: the earliest traced path whose post-processing SNR clears
+  the detection threshold (:func:`first_detected_paths`).
+
+The geometric model (:mod:`isac_sim.radio.geometric`) and the signal model
+(:mod:`isac_sim.radio.signal.model`) take every one of these from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+BOLTZMANN = 1.380649e-23
+"""Boltzmann constant k [J/K]."""
+
+
+def noise_power_dbm(bandwidth_hz: float, noise_figure_db: float, temperature_k: float) -> float:
+    """Return the thermal noise power ``k·T·B·F`` [dBm] (-174 dBm/Hz at 290 K, plus ``F``)."""
+    return 10 * np.log10(BOLTZMANN * temperature_k * bandwidth_hz * 1e3) + noise_figure_db
+
+
+def toa_std_with_floors(std_s: np.ndarray, *floors_s: float) -> np.ndarray:
+    """Return ``sqrt(std² + f1² + f2² + ...)`` [s]: a bound combined in quadrature with floors.
+
+    ``std_s`` any shape [s]; each floor a scalar [s] (hardware, synchronisation limits). The
+    squares are summed left to right, so the result is the same float as the written-out sum.
+    """
+    total = std_s ** 2
+    for f in floors_s:
+        total = total + f ** 2
+    return np.sqrt(total)
+
+
+def with_angle_floor(cov: np.ndarray, floor_rad: float) -> np.ndarray:
+    """Return a copy of angle covariances ``cov (..., 2, 2)`` [rad²] with ``floor_rad²`` added
+    to both variances (the array-calibration floor [rad]); the off-diagonal term is kept."""
+    out = cov.copy()
+    out[..., 0, 0] += floor_rad ** 2
+    out[..., 1, 1] += floor_rad ** 2
+    return out
+
+
+@dataclass(frozen=True)
+class LinkBudget:
+    """The link-budget constants of one radio configuration.
+
+    ``tx_power_dbm`` UE transmit power [dBm]; ``noise_dbm`` thermal noise over the band [dBm];
+    ``num_subcarriers`` ``N`` of one OFDM symbol; ``ue_elements`` ``M_ue``; ``bs_elements``
+    ``(B,)`` ``M_bs`` per base station.
+    """
+
+    tx_power_dbm: float
+    noise_dbm: float
+    num_subcarriers: int
+    ue_elements: int
+    bs_elements: np.ndarray
+
+    @classmethod
+    def from_radio(cls, radio) -> "LinkBudget":
+        """Return the budget of a radio configuration (:class:`isac_sim.scenario.RadioConfig`)."""
+        return cls(tx_power_dbm=radio.tx_power_dbm,
+                   noise_dbm=noise_power_dbm(radio.bandwidth_hz, radio.noise_figure_db,
+                                             radio.temperature_k),
+                   num_subcarriers=radio.num_subcarriers,
+                   ue_elements=radio.ue_array.num_elements,
+                   bs_elements=np.array([bs.array.num_elements for bs in radio.base_stations]))
+
+    def element_snr_db(self, power_db: np.ndarray) -> np.ndarray:
+        """Per-sample SNR at one element pair ``P_tx + |a|² - N0`` [dB] of paths of power
+        ``power_db`` [dB] (any shape)."""
+        return self.tx_power_dbm + power_db - self.noise_dbm
+
+    def post_snr_db(self, element_snr_db: np.ndarray, bs: np.ndarray) -> np.ndarray:
+        """Post-processing SNR ``SNR · N · M_ue · M_bs`` [dB] of paths with per-element SNR
+        ``element_snr_db`` [dB] seen by base stations ``bs`` (int indices, same shape)."""
+        return element_snr_db + 10 * np.log10(self.num_subcarriers * self.ue_elements
+                                              * self.bs_elements[bs])
+
+    def amplitude_scale(self, power_boost: float = 1.0) -> float:
+        """Return ``sqrt(P_tx / N0 · boost)``: the factor that turns a path gain ``a`` into its
+        per-sample, per-element amplitude in units of the noise std (a pilot comb that leaves
+        subcarriers empty concentrates the power on the pilots by ``power_boost``)."""
+        return np.sqrt(10 ** ((self.tx_power_dbm - self.noise_dbm) / 10) * power_boost)
+
+    def path_snr_post(self, gain_sq: np.ndarray, bs: np.ndarray, scale: float,
+                      num_pilots: int) -> np.ndarray:
+        """Linear post-processing SNR ``|a|² scale² K M_bs M_ue`` of paths of power gain
+        ``gain_sq`` (linear) at base stations ``bs`` over ``num_pilots`` ``K`` pilots, for the
+        amplitude ``scale`` of :meth:`amplitude_scale` (``K · boost = N`` makes it the
+        geometric ``SNR · N · M_bs · M_ue``)."""
+        return gain_sq * scale ** 2 * num_pilots * self.bs_elements[bs] * self.ue_elements
+
+
+@dataclass(frozen=True)
+class FirstPaths:
+    """The first detected path of every (epoch, base station) link that has one.
+
+    ``rows`` the path-table rows of those paths (one per link, ordered by epoch then base
+    station, with any extra columns given to :func:`first_detected_paths`); ``epoch``, ``bs``
+    ``(n,)`` int their link indices; ``shape`` ``(E, B)`` of the link grid.
+    """
+
+    rows: object          # pandas.DataFrame
+    epoch: np.ndarray
+    bs: np.ndarray
+    shape: tuple[int, int]
+
+    @property
+    def valid(self) -> np.ndarray:
+        """``(E, B)`` bool: the link has a detected path."""
+        return self.grid(True, False, bool)
+
+    def column(self, name: str) -> np.ndarray:
+        """The ``(n,)`` values of column ``name`` of the first paths."""
+        return self.rows[name].to_numpy()
+
+    def grid(self, values, fill=np.nan, dtype=float) -> np.ndarray:
+        """Scatter per-first-path ``values`` ``(n, ...)`` (or a scalar) into an ``(E, B, ...)``
+        grid that holds ``fill`` on links without a detected path."""
+        trailing = np.shape(values)[1:]
+        out = np.full(self.shape + trailing, fill, dtype=dtype)
+        out[self.epoch, self.bs] = values
+        return out
+
+
+def first_detected_paths(paths, detected: np.ndarray, shape: tuple[int, int],
+                         **columns: np.ndarray) -> FirstPaths:
+    """Return the earliest detected path of every link of a path table.
+
+    ``paths`` the table's rows (sorted by epoch, bs, tau_s, as :class:`~isac_sim.radio.trace.
+    PathTable` keeps them); ``detected`` ``(rows,)`` bool, the paths that clear the detection
+    threshold; ``shape`` ``(E, B)``; ``columns`` extra per-row arrays ``(rows,)`` to carry along
+    (e.g. the SNRs the detection used).
+    """
+    det = paths[detected].assign(**{k: v[detected] for k, v in columns.items()})
+    first = det.groupby(["epoch", "bs"], sort=True).head(1)
+    return FirstPaths(rows=first, epoch=first["epoch"].to_numpy().astype(int),
+                      bs=first["bs"].to_numpy().astype(int), shape=shape)

@@ -1,0 +1,143 @@
+"""One run end to end on the smoke scenario: the run-folder contract (radio, VO and fusion
+blocks and files), each stage done once, and determinism."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from isac_sim.geometry import read_trajectory
+from isac_sim.metrics import METRIC_KEYS
+from isac_sim.pipeline import build_context, known_height, run_scenario, stage_rng
+from isac_sim.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs")
+    scn = load_scenario("scenes/smoke.yaml", [f"output.dir={d}", f"output.cache_dir={d / 'cache'}"])
+    lines: list[str] = []
+    a = run_scenario(scn, out=d / "a", progress=False, log=lambda *x: lines.append(" ".join(x)))
+    b = run_scenario(scn, out=d / "b", progress=False, log=lambda *a: None)
+    return scn, a, b, lines
+
+
+def test_run_folder_contract(two_runs):
+    scn, a, _, _ = two_runs
+    d = a.run_dir
+    for f in ("scenario.yaml", "ground_truth.kitti", "ground_truth.tum", "radio.kitti",
+              "radio.tum", "radio_measurements.parquet", "metrics.json", "timings.json",
+              "report.md", "plots/map.png", "plots/error_cdf.png", "plots/error_vs_time.png"):
+        assert (d / f).is_file(), f
+    m = json.loads((d / "metrics.json").read_text())
+    for key in ("ate_rmse_m", "p50_m", "p90_m", "p95_m", "max_m", "t_rel_pct",
+                "r_rel_deg_per_100m", "availability", "crlb_rmse_m"):
+        assert key in m["radio"], key
+    assert m["radio"]["availability"] > 0.5
+    assert 0 < m["radio"]["ate_rmse_m"] < 5.0
+    df = pd.read_parquet(d / "radio_measurements.parquet")
+    gt = read_trajectory(d / "ground_truth.tum")
+    assert len(df) == len(gt) * len(scn.radio.base_stations)  # radio at the GT rate here
+    assert set(df.bs) == {b.name for b in scn.radio.base_stations}
+    # the KITTI ground truth re-reads into the same poses as the TUM one
+    gk = read_trajectory(d / "ground_truth.kitti", rate_hz=scn.trajectory.rate_hz)
+    np.testing.assert_allclose(gk.T_world_body, gt.T_world_body, atol=1e-9)
+    # the errors in metrics.json are those of the trajectory files
+    est = read_trajectory(d / "radio.tum")
+    gi = gt.interpolate(est.t_s)
+    e = np.linalg.norm(est.pos_m - gi.pos_m, axis=1)
+    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(m["radio"]["ate_rmse_m"], rel=1e-6)
+
+
+def test_same_scenario_and_seed_give_identical_metrics(two_runs):
+    _, a, b, _ = two_runs
+    for f in ("metrics.json", "radio_measurements.parquet", "gate_log.parquet", "fused.tum",
+              "vo.kitti"):
+        assert (a.run_dir / f).read_bytes() == (b.run_dir / f).read_bytes(), f
+    tb = json.loads((b.run_dir / "timings.json").read_text())
+    # the second run re-used the trace, the frames and the VO result
+    assert tb["trace_cache_hit"] and tb["frames_cache_hit"] and tb["vo_cache_hit"]
+
+
+def test_vo_and_fusion_blocks_and_files(two_runs):
+    scn, a, _, _ = two_runs
+    d = a.run_dir
+    m = json.loads((d / "metrics.json").read_text())
+    assert {"radio", "vo", "vo_sim3", "fused", "smoothed", "gating", "conditions"} <= set(m)
+    for name in ("vo", "vo_sim3", "fused", "smoothed"):
+        assert set(METRIC_KEYS) <= set(m[name]), name
+    assert m["vo"]["method"] == scn.vo.method == "geometric_mono"
+    assert m["fused"]["mode"] == "tight" and m["fused"]["vo_source"] == "geometric_mono"
+    assert m["fused"]["nees_pos_expected"] == 3 and m["fused"]["resets"] >= 0
+    # fused beats its inputs on this LOS-dominated street, as the stages should make it
+    assert m["fused"]["p90_m"] < m["vo"]["p90_m"] and m["fused"]["p90_m"] < m["radio"]["p90_m"]
+    for stem in ("vo", "fused", "smoothed"):
+        assert (d / f"{stem}.kitti").is_file() and (d / f"{stem}.tum").is_file(), stem
+    # the fused file holds the poses metrics.json scored
+    gt = read_trajectory(d / "ground_truth.tum")
+    est = read_trajectory(d / "fused.tum")
+    e = np.linalg.norm(est.pos_m - gt.interpolate(est.t_s).pos_m, axis=1)
+    assert np.percentile(e, 90) == pytest.approx(m["fused"]["p90_m"], rel=1e-6)
+    g = pd.read_parquet(d / "gate_log.parquet")
+    assert len(g) > 0 and set(g.kind) >= {"toa", "aoa"}
+    labelled = g[g.los.notna()]
+    assert m["gating"]["all"]["measurements"] == len(labelled)
+    # every gate row names a link that was measured at its epoch
+    df = pd.read_parquet(d / "radio_measurements.parquet")
+    valid = set(zip(df.epoch[df.valid], df.bs[df.valid]))
+    radio_rows = g[g.bs != "height"]
+    assert set(zip(radio_rows.epoch, radio_rows.bs)) <= valid
+    report = (d / "report.md").read_text()
+    assert "## Fused vs VO-only vs radio-only" in report and "## Camera" in report
+    assert "Acceptance" not in report
+    assert (d / "plots" / "camera_preview.png").is_file() and (d / "plots" / "consistency.png").is_file()
+
+
+def test_each_stage_runs_once(two_runs):
+    _, a, _, lines = two_runs
+    t = json.loads((a.run_dir / "timings.json").read_text())
+    assert not t["trace_cache_hit"] and not t["frames_cache_hit"] and not t["vo_cache_hit"]
+    assert t["solver_calls"] >= 1
+    # one render (the VO's frames serve the preview), one trace, one VO estimate
+    assert sum("camera: rendering" in x for x in lines) == 1
+    assert sum(x.startswith("ray tracing:") for x in lines) == 1
+    for k in ("world_s", "trajectory_s", "trace_s", "radio_s", "render_s", "vo_s", "fusion_s",
+              "write_s", "total_s"):
+        assert k in t, k
+
+
+def test_report_without_plots_has_the_tables(tmp_path):
+    scn = load_scenario("scenes/smoke.yaml", [f"output.dir={tmp_path}", "output.plots=false",
+                                              f"output.cache_dir={tmp_path / 'cache'}",
+                                              "vo.method=file", "vo.path=/nonexistent.tum"])
+    with pytest.raises(Exception, match="vo.path"):
+        run_scenario(scn, out=tmp_path / "r", progress=False, log=lambda *a: None)
+    assert not (tmp_path / "r").exists()   # bad input: nothing written
+    scn = load_scenario("scenes/smoke.yaml", [f"output.dir={tmp_path}", "output.plots=false",
+                                              f"output.cache_dir={tmp_path / 'cache'}",
+                                              "camera=null", "vo=null"])
+    r = run_scenario(scn, out=tmp_path / "r", progress=False, log=lambda *a: None)
+    report = (r.run_dir / "report.md").read_text()
+    assert "## Metrics" in report and "| radio" in report and "![" not in report
+    assert not (r.run_dir / "plots").exists()
+    t = json.loads((r.run_dir / "timings.json").read_text())
+    assert "render_s" not in t    # no camera stage without a camera
+
+
+def test_known_height_is_the_road_plus_the_antenna(tmp_path):
+    scn = load_scenario("scenes/smoke.yaml", [f"output.cache_dir={tmp_path}",
+                                              "positioning.solve_height=false"])
+    ctx = build_context(scn, progress=False, log=lambda *a: None)
+    # the procedural road is flat at z = 0 and the antenna height_m above it
+    assert ctx.known_z == pytest.approx(scn.trajectory.height_m)
+    assert known_height(scn, ctx.world, ctx.gt) == ctx.known_z
+    np.testing.assert_allclose(ctx.gt.pos_m[:, 2], scn.trajectory.height_m)
+    assert ctx.ue.t_s[1] - ctx.ue.t_s[0] == pytest.approx(1 / scn.radio.rate_hz)
+
+
+def test_stage_generators_are_independent():
+    a = stage_rng(7, "radio").standard_normal(3)
+    assert np.array_equal(a, stage_rng(7, "radio").standard_normal(3))
+    assert not np.array_equal(a, stage_rng(7, "trajectory").standard_normal(3))
+    assert not np.array_equal(a, stage_rng(8, "radio").standard_normal(3))
