@@ -15,7 +15,7 @@ from isac_sim.radio import crlb, models
 from isac_sim.radio.measure import noise_power_dbm
 from isac_sim.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
