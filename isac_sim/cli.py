@@ -15,6 +15,7 @@ from .render_cli import register as register_render
 from .sweep.cli import register as register_sweep
 from .vo_cli import register as register_vo
 from .metrics import eval_traj, format_metrics_table
+from .radio.measure import make_measurement_model
 from .scenario import load_scenario
 
 
@@ -25,6 +26,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_validate(args) -> int:
     scn = load_scenario(args.scenario, args.set)
+    make_measurement_model(scn.radio)  # the model name against the registry
     print(f"{args.scenario}: ok ({scn.name}, seed {scn.seed}, {len(scn.radio.base_stations)} "
           f"base stations, {scn.radio.frequency_hz / 1e9:g} GHz)")
     return 0

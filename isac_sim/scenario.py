@@ -219,7 +219,11 @@ class SignalConfig(Strict):
 class MeasurementConfig(Strict):
     """How ray-traced paths become measurements (the replaceable measurement layer)."""
 
-    model: Literal["geometric", "signal"] = "geometric"
+    model: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")] = "geometric"
+    """The registered measurement model: ``geometric`` (truth + CRLB-sized Gaussian errors),
+    ``signal`` (OFDM pilots, beam sweep, ML estimation), or a name the user registered with
+    :func:`isac_sim.radio.measurement_model.register_measurement_model`. Checked against the
+    registry by ``isac-sim validate`` and before a run traces anything."""
     use: tuple[Literal["toa", "tdoa", "aoa", "aod"], ...] = ("toa", "aoa")
     """Which observables the radio-only positioning uses."""
     clock_offset_std_s: NonNegFloat = 0.0

@@ -38,11 +38,19 @@ def test_validate_ok():
     assert "ok" in r.stdout
 
 
+def test_validate_checks_the_measurement_model_against_the_registry():
+    r = cli("validate", "scenes/smoke.yaml", "--set", "radio.measurement.model=ray_magic")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "radio.measurement.model" in r.stderr and "geometric" in r.stderr, r.stderr
+
+
 BAD = {
     "unknown key": ({"radio.bogus_key": 1}, "radio.bogus_key"),
     "wrong type": ({"radio.max_depth": "deep"}, "radio.max_depth"),
     "negative bandwidth": ({"radio.bandwidth_hz": -4e8}, "radio.bandwidth_hz"),
     "missing scene file": ({"scene": {"kind": "file", "path": "nowhere/city.xml"}}, "scene.path"),
+    "unregistered measurement model": ({"radio.measurement.model": "ray_magic"},
+                                       "radio.measurement.model"),
 }
 
 

@@ -53,3 +53,18 @@ def test_terminal_gets_a_tqdm_bar():
     assert type(bar).__name__ == "tqdm"
     list(bar)
     assert "\r" in out.getvalue()
+
+
+def test_library_bars_only_on_a_terminal():
+    """vo's and the sweep's own tqdm bars are shown on a terminal only (the stage logs a line
+    elsewhere), and never when progress is off."""
+    import io
+
+    from isac_sim.progress import bars_wanted
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert bars_wanted(True, Tty()) and not bars_wanted(False, Tty())
+    assert not bars_wanted(True, io.StringIO())

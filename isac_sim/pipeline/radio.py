@@ -79,6 +79,7 @@ def radio_stage(ctx: RunContext) -> RadioResult:
     scn = ctx.scenario
     radio, pos_cfg = scn.radio, scn.positioning
     materials = radio_materials(ctx.world, radio)
+    model = make_measurement_model(radio)   # an unknown model name fails before the trace
     with ctx.timed("trace_s"):
         table, tstats = trace(ctx.world, radio, ctx.ue, cache_dir=ctx.cache_dir,
                               materials=materials, progress=ctx.progress, log=ctx.log)
@@ -86,7 +87,7 @@ def radio_stage(ctx: RunContext) -> RadioResult:
     ctx.log(f"ray tracing: {len(table.paths)} paths ({how}, {ctx.timings['trace_s']:.1f} s)")
 
     with ctx.timed("radio_s"):
-        meas = make_measurement_model(radio)(table, ctx.rng("radio"))
+        meas = model(table, ctx.rng("radio"))
         use = tuple(u for u in radio.measurement.use if u in POSITIONING_OBSERVABLES)
         fixes = locate(meas, use=use, solve_height=pos_cfg.solve_height, known_z=ctx.known_z,
                        robust=pos_cfg.robust, gate_chi2=pos_cfg.gate_chi2,

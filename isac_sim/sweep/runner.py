@@ -14,6 +14,7 @@ from tqdm.auto import tqdm
 
 from ..geometry import InputError
 from ..pipeline.writer import provenance
+from ..progress import bars_wanted
 from .aggregate import write_report
 from .executors import DaskExecutor, LocalExecutor
 from .grid import RunSpec, plan_runs
@@ -155,7 +156,8 @@ def _run(sweep, runs, out, old, executor, retry_failed, report, progress, log, t
     tasks = [dict(run_id=r.run_id, run_dir=str(rd / r.run_id), scenario=r.scenario,
                   threads=executor.threads, retry_failed=retry_failed) for r in todo]
     bar = tqdm(total=len(runs), initial=len(runs) - len(todo), desc=f"sweep {sweep.name}",
-               unit="run", disable=not progress, dynamic_ncols=True)
+               unit="run", dynamic_ncols=True,
+               disable=not bars_wanted(progress))  # off a terminal the log lines say it
     executed = 0
     try:
         for _task, rec in executor.map_unordered(tasks):

@@ -6,7 +6,7 @@ import hashlib
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -77,9 +77,49 @@ def _mesh_world(xml: Path, *, name: str, kind: str, field: str) -> World:
     return world
 
 
+WorldBuilder = Callable[..., World]
+#: World builders by scene kind (``scene.kind``): ``builder(scene_cfg, *, seed, cache_dir, log)``.
+BUILDERS: dict[str, WorldBuilder] = {}
+
+
+def register_builder(kind: str) -> Callable[[WorldBuilder], WorldBuilder]:
+    """Return a decorator that registers a world builder for scenes of ``kind``."""
+    def deco(fn: WorldBuilder) -> WorldBuilder:
+        BUILDERS[kind] = fn
+        return fn
+    return deco
+
+
+@register_builder("procedural")
+def _build_procedural(cfg: ProceduralScene, *, seed: int, cache_dir: Path, log=None) -> World:
+    """The seeded procedural city (``cfg.seed`` if set, else ``seed``), meshes cached."""
+    return _procedural(cfg, seed, Path(cache_dir), log)
+
+
+@register_builder("sionna")
+def _build_sionna(cfg: SionnaScene, *, seed: int, cache_dir: Path, log=None) -> World:
+    """A bundled Sionna RT scene by name."""
+    scenes = sionna_scene_names()
+    if cfg.name not in scenes:
+        raise InputError("scene.name", f"unknown Sionna scene {cfg.name!r}",
+                         "use one of: " + ", ".join(sorted(scenes)))
+    return _mesh_world(Path(scenes[cfg.name]), name=cfg.name, kind="sionna", field="scene.name")
+
+
+@register_builder("file")
+def _build_file(cfg: FileScene, *, seed: int, cache_dir: Path, log=None) -> World:
+    """A user's Mitsuba/Sionna XML."""
+    p = Path(cfg.path).expanduser()
+    if not p.is_file():
+        raise InputError("scene.path", f"file not found: {p}", "check the path")
+    parse_check(p, field="scene.path")
+    return _mesh_world(p, name=p.stem, kind="file", field="scene.path")
+
+
 def build_world(scene_cfg: ProceduralScene | SionnaScene | FileScene, *, seed: int,
                 cache_dir: Path, log=None) -> World:
-    """Return the :class:`World` of a scene config.
+    """Return the :class:`World` of a scene config, built by the builder of its ``kind``
+    (:data:`BUILDERS`).
 
     * procedural: generates the city (``scene_cfg.seed`` if set, else ``seed``) and writes its
       meshes and ``scene.xml`` once to the cache entry ``cache_dir/worlds/<16-hex key>/``
@@ -92,22 +132,11 @@ def build_world(scene_cfg: ProceduralScene | SionnaScene | FileScene, *, seed: i
     Raises :class:`InputError` for unknown names, missing or unloadable files and unknown
     materials.
     """
-    if isinstance(scene_cfg, ProceduralScene):
-        return _procedural(scene_cfg, seed, Path(cache_dir), log)
-    if isinstance(scene_cfg, SionnaScene):
-        scenes = sionna_scene_names()
-        if scene_cfg.name not in scenes:
-            raise InputError("scene.name", f"unknown Sionna scene {scene_cfg.name!r}",
-                             "use one of: " + ", ".join(sorted(scenes)))
-        return _mesh_world(Path(scenes[scene_cfg.name]), name=scene_cfg.name, kind="sionna",
-                           field="scene.name")
-    if isinstance(scene_cfg, FileScene):
-        p = Path(scene_cfg.path).expanduser()
-        if not p.is_file():
-            raise InputError("scene.path", f"file not found: {p}", "check the path")
-        parse_check(p, field="scene.path")
-        return _mesh_world(p, name=p.stem, kind="file", field="scene.path")
-    raise TypeError(f"unknown scene config {type(scene_cfg).__name__}")
+    try:
+        build = BUILDERS[scene_cfg.kind]
+    except (AttributeError, KeyError):
+        raise TypeError(f"unknown scene config {type(scene_cfg).__name__}") from None
+    return build(scene_cfg, seed=seed, cache_dir=Path(cache_dir), log=log)
 
 
 def check_base_stations(world: World, base_stations: Sequence[BaseStation]) -> None:

@@ -141,3 +141,38 @@ def test_stage_generators_are_independent():
     assert np.array_equal(a, stage_rng(7, "radio").standard_normal(3))
     assert not np.array_equal(a, stage_rng(7, "trajectory").standard_normal(3))
     assert not np.array_equal(a, stage_rng(8, "radio").standard_normal(3))
+
+
+def test_a_registered_measurement_model_is_chosen_from_the_scenario(tmp_path):
+    """A user's model, registered by name, runs from YAML; one that wraps the geometric model
+    gives the geometric model's numbers. An unknown name fails before anything is traced."""
+    from isac_sim.radio import measurement_model as mm
+    from isac_sim.radio.geometric import GeometricModel
+
+    calls = []
+
+    class Wrapped(GeometricModel):
+        def __call__(self, table, rng):
+            calls.append(len(table.paths))
+            return super().__call__(table, rng)
+
+    saved = dict(mm._REGISTRY)
+    mm.register_measurement_model("geometric-wrapped")(Wrapped)
+    try:
+        base = [f"output.dir={tmp_path}", f"output.cache_dir={tmp_path / 'cache'}",
+                "camera=null", "vo=null", "output.plots=false"]
+        quiet = dict(progress=False, log=lambda *a: None)
+        ref = run_scenario(load_scenario("scenes/smoke.yaml", base), out=tmp_path / "ref", **quiet)
+        got = run_scenario(load_scenario("scenes/smoke.yaml", base + [
+            "radio.measurement.model=geometric-wrapped"]), out=tmp_path / "got", **quiet)
+        assert len(calls) == 1 and calls[0] > 0
+        assert got.metrics["radio"] == ref.metrics["radio"]
+        with pytest.raises(Exception, match="radio.measurement.model"):
+            run_scenario(load_scenario("scenes/smoke.yaml", base + [
+                "radio.measurement.model=nonesuch"]), out=tmp_path / "bad", **quiet)
+        t = json.loads((tmp_path / "got" / "timings.json").read_text())
+        assert t["trace_cache_hit"]          # the wrapped model re-used the geometric run's trace
+        assert not (tmp_path / "bad").exists()
+    finally:
+        mm._REGISTRY.clear()
+        mm._REGISTRY.update(saved)

@@ -219,3 +219,19 @@ def test_lots_cover_block_edges():
         on_south = np.isclose(lo[:, 1], y0) & (lo[:, 0] >= x0 - 1e-9) & (hi[:, 0] <= x0 + 54 + 1e-9)
         covered = np.sum(hi[on_south, 0] - lo[on_south, 0])
         assert covered >= 0.6 * 54
+
+
+def test_every_scene_kind_of_the_schema_has_a_builder():
+    """build_world dispatches on scene.kind through a registry: one builder per schema kind."""
+    import typing
+
+    from isac_sim.scenario import Scenario
+    from isac_sim.world.build import BUILDERS
+
+    scene_types = typing.get_args(typing.get_args(Scenario.model_fields["scene"].annotation)[0]) \
+        or typing.get_args(Scenario.model_fields["scene"].annotation)
+    kinds = {typing.get_args(t.model_fields["kind"].annotation)[0] for t in scene_types
+             if hasattr(t, "model_fields")}
+    assert kinds == {"procedural", "sionna", "file"} == set(BUILDERS)
+    with pytest.raises(TypeError, match="unknown scene config"):
+        build_world(object(), seed=0, cache_dir=Path("."))
