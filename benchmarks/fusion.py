@@ -50,9 +50,8 @@ def _inputs(scenario: str, cache: Path):
     """The default run's context and radio stage (trace cached), as ``isac-sim run`` makes them."""
     scn = load_scenario(scenario)
     ctx = build_context(scn, cache_dir=cache, progress=False, log=lambda *a, **k: None)
-    t0 = time.perf_counter()
     radio = radio_stage(ctx)
-    return ctx, radio, time.perf_counter() - t0 - ctx.timings["trace_s"]
+    return ctx, radio, ctx.timings["radio_s"]   # the stage's own timing: measure, locate, PEB
 
 
 def _synthetic_vo(gt, rng) -> VOStageResult:
@@ -121,7 +120,7 @@ def demo_breakdown(scenario: str, cold: bool) -> dict:
     keep = ("ate_rmse_m", "p50_m", "p90_m", "p95_m", "availability")
     return dict(wall_s=wall, cold_caches=cold, timings=timings,
                 metrics={k: {kk: v.get(kk) for kk in keep} for k, v in metrics.items()
-                         if k != "gating"})
+                         if k not in ("gating", "conditions")})
 
 
 def main() -> int:

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from isac_sim.geometry import trajfile
-from isac_sim.geometry.lie import adjoint, se3_inv, skew
+from isac_sim.geometry.lie import adjoint, se3_inv
 
 from .errors import InconsistentRatesError, NoOverlapError, TrajectoryFileError
 from .motion import VOIncrements
@@ -144,6 +144,5 @@ def poses_to_increments(t_s: np.ndarray, T_world_x: np.ndarray, *,
     return VOIncrements(t_s, T_rel, C, np.ones(len(T_rel), bool))
 
 
-__all__ = ["adjoint", "camera_to_body", "configured_covariance", "detect_format", "overlap",
-           "poses_to_increments", "read_kitti_poses", "read_tum_poses", "read_vo_file", "se3_inv",
-           "skew"]
+__all__ = ["camera_to_body", "configured_covariance", "detect_format", "overlap",
+           "poses_to_increments", "read_kitti_poses", "read_tum_poses", "read_vo_file"]

@@ -43,9 +43,7 @@ def _cache_dir(args) -> Path:
                          "pass a scenario (its output.cache_dir) or --cache-dir DIR")
     from .scenario import load_scenario  # noqa: PLC0415  # deferred: pydantic, only with a scenario
 
-    scn = load_scenario(args.scenario, args.set)
-    # the rule of isac_sim.pipeline.context.cache_dir_of
-    return Path(scn.output.cache_dir) if scn.output.cache_dir else Path(scn.output.dir) / ".cache"
+    return load_scenario(args.scenario, args.set).output.cache_path
 
 
 def _size(n: int) -> str:

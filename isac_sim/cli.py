@@ -11,12 +11,11 @@ import sys
 
 from .cache_cli import register as register_cache
 from .geometry import EnvironmentProblem, InputError
+from .radio.measurement_model import check_measurement_model
 from .render_cli import register as register_render
+from .scenario import load_scenario
 from .sweep.cli import register as register_sweep
 from .vo_cli import register as register_vo
-from .metrics import eval_traj, format_metrics_table
-from .radio.measure import make_measurement_model
-from .scenario import load_scenario
 
 
 class _Parser(argparse.ArgumentParser):
@@ -26,14 +25,14 @@ class _Parser(argparse.ArgumentParser):
 
 def _cmd_validate(args) -> int:
     scn = load_scenario(args.scenario, args.set)
-    make_measurement_model(scn.radio)  # the model name against the registry
+    check_measurement_model(scn.radio.measurement.model)  # the name against the registry
     print(f"{args.scenario}: ok ({scn.name}, seed {scn.seed}, {len(scn.radio.base_stations)} "
           f"base stations, {scn.radio.frequency_hz / 1e9:g} GHz)")
     return 0
 
 
 def _cmd_run(args) -> int:
-    from .pipeline import run_scenario  # deferred: Sionna, Mitsuba, torch (validate starts fast)
+    from .pipeline import run_scenario  # deferred: the stages and fusion's scipy.stats (~0.5 s)
 
     scn = load_scenario(args.scenario, args.set)
     res = run_scenario(scn, out=args.out, progress=not args.quiet,
@@ -50,7 +49,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_peb_map(args) -> int:
-    from .pipeline.pebmap import peb_map  # deferred: Sionna, Mitsuba (validate starts fast)
+    from .pipeline.pebmap import peb_map  # deferred: the stages and fusion's scipy.stats (~0.5 s)
 
     scn = load_scenario(args.scenario, args.set)
     peb_map(scn, out=args.out, spacing_m=args.spacing_m, height_m=args.height_m,
@@ -59,6 +58,8 @@ def _cmd_peb_map(args) -> int:
 
 
 def _cmd_eval_traj(args) -> int:
+    from .metrics import eval_traj, format_metrics_table  # deferred: scipy (CLI start-up)
+
     m = eval_traj(args.gt, args.est, align=args.align, rate_hz=args.rate_hz)
     if args.json:
         print(json.dumps(m, indent=2, sort_keys=True))

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from .camera.kitti import export_sequence
 from .scenario import CameraConfig, load_scenario
 
 
 def _cmd_render(args) -> int:
-    from .pipeline.camera import render_scenario  # deferred: Mitsuba, Sionna, torch (CLI start-up)
+    from .camera.kitti import export_sequence  # deferred: scipy.spatial (CLI start-up)
+    from .pipeline.camera import render_scenario  # deferred: fusion's scipy.stats (CLI start-up)
 
     scn = load_scenario(args.scenario, args.set)
     log = (lambda *a, **k: None) if args.quiet else print

@@ -197,16 +197,21 @@ def _fusion_lines(metrics: dict, *, plots: bool) -> list[str]:
     lines += [cmp("p90_m", r, "radio-only"), cmp("p90_m", vo, "VO-only (metric)"),
               cmp("p90_m", metrics.get("vo_sim3"), "VO-only after Sim(3)"),
               cmp("ate_rmse_m", r, "radio-only"), cmp("ate_rmse_m", vo, "VO-only (metric)"), ""]
-    ok = all(f.get("p90_m") is not None and (m or {}).get("p90_m") is not None
-             and f["p90_m"] < m["p90_m"] for m in (r, vo))
+    inputs = [(name, m) for name, m in (("radio-only", r), ("VO-only", vo)) if m]
+    ok = all(f.get("p90_m") is not None and m.get("p90_m") is not None
+             and f["p90_m"] < m["p90_m"] for _, m in inputs)
+    which = " and ".join(name for name, _ in inputs)
     if ok:
-        lines.append("The fused estimate has a lower p90 than either sensor alone.")
+        lines.append(f"The fused estimate has a lower p90 than {which}"
+                     f"{' alone' if len(inputs) > 1 else ''}.")
     else:
-        lines.append("**The fused estimate does not have a lower p90 than both sensors alone.**")
-        lines += ["", "Where the fused error is large, the error-vs-time plot shows whether it "
-                  "falls in NLOS-only spans (shaded orange: no base station in LOS, the filter "
-                  "runs on VO alone) or radio outages (grey), and the NEES plot whether the "
-                  "filter knew it (NEES inside the band) or was over-confident (above it)."]
+        lines.append(f"**The fused estimate does not have a lower p90 than {which}.**")
+        lines += ["", "Where the fused error is large, the table below shows whether it falls in "
+                  "NLOS-only epochs (no base station in LOS: the filter runs on VO alone) or "
+                  "radio outages, and the NEES below whether the filter knew it (NEES near its "
+                  "expected value) or was over-confident (far above it)"
+                  + (" (the error-vs-time and consistency plots show both over time)." if plots
+                     else ".")]
     cond = metrics.get("conditions") or {}
     if cond:
         names = [n for n in ("radio", "vo", "fused", "smoothed") if n in next(iter(cond.values()))]

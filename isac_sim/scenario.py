@@ -520,7 +520,12 @@ class OutputConfig(Strict):
     dir: Path = Path("runs")
     plots: bool = True
     cache_dir: Path | None = None
-    """Where traces are cached; default ``<output.dir>/.cache``."""
+    """Where worlds, traces, frames and VO results are cached; default ``<output.dir>/.cache``."""
+
+    @property
+    def cache_path(self) -> Path:
+        """The cache folder: ``cache_dir``, else ``dir/.cache``."""
+        return Path(self.cache_dir) if self.cache_dir else Path(self.dir) / ".cache"
 
 
 class Scenario(Strict):

@@ -1,7 +1,8 @@
 """``isac-sim vo eval``: the Table-2-style comparison of VO methods on sequence folders.
 
 Arguments are added by :func:`add_eval_arguments` (called by :mod:`isac_sim.vo_cli` when it
-builds the parser, so this module imports nothing heavy at module level); :func:`cmd_eval` runs
+builds the parser; this module imports the vo library, numpy and scipy, not torch or OpenCV,
+at module level); :func:`cmd_eval` runs
 :func:`vo.evaluate.evaluate_sequences` and writes into ``--out``:
 
 - ``results.json``: per sequence and method the KITTI t_rel / r_rel, segment count, ATE after no

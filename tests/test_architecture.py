@@ -22,9 +22,10 @@ def test_import_contracts_hold():
     assert "0 broken" in p.stdout, p.stdout
 
 
-def _local_project_imports(path: Path) -> list[str]:
-    """Return ``file:line`` of imports of the project's modules inside a function body that
-    carry no ``deferred: <dependency>`` comment, on their line or in a comment line just above."""
+def _local_project_imports(path: Path, root: Path = ROOT) -> list[str]:
+    """Return ``file:line`` (relative to ``root``) of imports of the project's modules inside a
+    function body that carry no ``deferred: <dependency>`` comment, on their line or in a
+    comment line just above."""
     src = path.read_text()
     lines = src.splitlines()
     tree = ast.parse(src)
@@ -44,7 +45,7 @@ def _local_project_imports(path: Path) -> list[str]:
             said = "deferred:" in lines[node.lineno - 1] or \
                 (above.startswith("#") and "deferred:" in above)
             if own and not said:
-                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+                bad.append(f"{path.relative_to(root)}:{node.lineno}")
     return bad
 
 
@@ -59,10 +60,11 @@ def test_no_hidden_function_local_imports_of_the_project():
 
 def test_the_checker_finds_a_hidden_import(tmp_path):
     """The scan above can fail: a function-local project import without the comment is found."""
-    f = ROOT / "isac_sim" / "_probe_for_test.py"
+    # written outside the source tree: a lint or test run beside this one never sees it
+    f = tmp_path / "isac_sim" / "_probe_for_test.py"
+    f.parent.mkdir()
     f.write_text("def f():\n    from .scenario import load_scenario\n    return load_scenario\n"
-                 "def g():\n    from .pipeline import run_scenario  # deferred: Sionna\n")
-    try:
-        assert _local_project_imports(f) == ["isac_sim/_probe_for_test.py:2"]
-    finally:
-        f.unlink()
+                 "def g():\n    from .pipeline import run_scenario  # deferred: Sionna\n"
+                 "def h():\n    import numpy\n    from vo.api import estimate\n")
+    assert _local_project_imports(f, root=tmp_path) == ["isac_sim/_probe_for_test.py:2",
+                                                        "isac_sim/_probe_for_test.py:8"]

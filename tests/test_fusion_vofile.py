@@ -8,7 +8,8 @@ from fusion import (InconsistentRatesError, NoOverlapError, TrajectoryFileError,
                     overlap, poses_to_increments, read_kitti_poses, read_tum_poses, read_vo_file,
                     run_filter)
 from fusion.simulate import simulate_drive
-from fusion.vofile import adjoint, detect_format, se3_inv
+from fusion.vofile import detect_format
+from isac_sim.geometry.lie import adjoint, se3_inv
 
 # camera (OpenCV: x right, y down, z forward) on a body (x forward, y left, z up), lifted and
 # pushed forward: columns are the camera axes in body coordinates

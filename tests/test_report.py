@@ -19,13 +19,19 @@ def test_three_way_comparison_says_by_how_much_and_whether_fusion_helped():
     text = "\n".join(_fusion_lines(m, plots=True))
     assert "fused p90 0.30 m vs radio-only 27.00 m: lower by 26.70 m (99 % less, 90.0x better)" in text
     assert "VO-only (metric) 6.00 m: lower by 5.70 m" in text
-    assert "lower p90 than either sensor alone" in text and "Acceptance" not in text
+    assert "lower p90 than radio-only and VO-only alone" in text and "Acceptance" not in text
     assert "![consistency](plots/consistency.png)" in text
     assert "| all | 10 | 3 | 3 | 66.7 % | 66.7 % | 14.3 % |" in text
     m["fused"] = dict(m["fused"], p90_m=7.0)
     text = "\n".join(_fusion_lines(m, plots=False))
-    assert "does not have a lower p90 than both" in text and "![" not in text and "NOT lower (higher by 1.00 m)" in text
-    assert "NLOS-only spans" in text          # says where to look for why
+    assert "does not have a lower p90 than radio-only and VO-only" in text and "![" not in text
+    assert "NOT lower (higher by 1.00 m)" in text
+    assert "plot" not in text.split("does not have")[1].split("###")[0]   # no figures to cite
+    assert "NLOS-only epochs" in text          # says where to look for why
+    del m["vo"], m["vo_sim3"]                  # VO off: fused against radio-only alone
+    text = "\n".join(_fusion_lines(m, plots=True))
+    assert "The fused estimate has a lower p90 than radio-only." in text and "VO-only" not in \
+        text.split("\n\n")[2]
 
 
 def test_spans_of_true_runs_padded_by_half_a_step():

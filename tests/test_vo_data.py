@@ -11,9 +11,10 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from tests.vo_kitti_fixture import write_sequence
+from isac_sim.geometry.lie import (chain, matrix_to_vector, relative_pose_vectors, relative_poses,
+                                   vector_to_matrix)
 from vo import VOInputError
-from vo.data import (SequenceSet, chain, find_sequences, hflip_labels, matrix_to_vector,
-                     read_kitti_sequence, relative_pose_vectors, relative_poses, vector_to_matrix)
+from vo.data import SequenceSet, find_sequences, hflip_labels, read_kitti_sequence
 from vo.preprocess import PreprocessConfig, Preprocessor
 
 
@@ -234,8 +235,6 @@ def test_frame_strides_give_exact_composed_labels(tmp_path):
     pre = Preprocessor(PreprocessConfig(image_size=(64, 128)))
     ds = SequenceSet.from_folders([tmp_path / "00"], pre)
     pre.fit_mean(ds.frames)
-    from vo.data import read_kitti_sequence, relative_pose_vectors
-
     T = read_kitti_sequence(tmp_path / "00").T_world_cam
     for k_st in (2, 3):
         # independent truth: the relative pose of frames k, k + st from the absolute poses

@@ -27,20 +27,18 @@ from pathlib import Path
 
 import numpy as np
 
-from isac_sim.geometry import calib as _calib
 from isac_sim.geometry import kitti as _kitti
 from isac_sim.geometry import trajfile
-from isac_sim.geometry.kitti import IMAGE_EXTS, KittiSequence
-from isac_sim.geometry.lie import (chain, matrix_to_vector, relative_pose_vectors, relative_poses,
-                                   vector_to_matrix)
+from isac_sim.geometry.kitti import KittiSequence
+from isac_sim.geometry.lie import chain, matrix_to_vector, vector_to_matrix
 
 from . import VOInputError
 from .preprocess import Preprocessor
 
 PathLike = str | os.PathLike
 
-# the pose-label helpers (relative_poses, matrix_to_vector, vector_to_matrix,
-# relative_pose_vectors, chain) live in isac_sim.geometry.lie and are re-exported here
+# the pose-label helpers (relative_poses, relative_pose_vectors, matrix_to_vector,
+# vector_to_matrix, chain) live in isac_sim.geometry.lie
 
 
 # ------------------------------------------------------------------------------- pose labels
@@ -64,15 +62,6 @@ def read_kitti_poses(path: PathLike) -> np.ndarray:
     """Return the poses ``(N, 4, 4)`` of a KITTI pose file (12 numbers a line; rules:
     :mod:`isac_sim.geometry.trajfile`)."""
     return trajfile.read_kitti_poses_file(path, error=VOInputError)
-
-
-def read_kitti_calib(path: PathLike, camera: str = "image_2") -> np.ndarray | None:
-    """Return the intrinsics ``K (3, 3)`` of ``camera`` (from ``P2:``/``P0:`` ...), or None when
-    the file or the line is missing."""
-    p = Path(path)
-    if not p.exists():
-        return None
-    return _calib.intrinsics(_calib.read_calib(p, error=VOInputError), camera)
 
 
 def read_kitti_sequence(folder: PathLike, *, camera: str = "image_2", require_poses: bool = True,
@@ -242,6 +231,5 @@ class SequenceSet:
         return np.ascontiguousarray(x), y
 
 
-__all__ = ["IMAGE_EXTS", "KittiSequence", "SequenceSet", "chain", "find_sequences", "hflip_labels",
-           "matrix_to_vector", "read_kitti_calib", "read_kitti_poses", "read_kitti_sequence",
-           "relative_pose_vectors", "relative_poses", "vector_to_matrix"]
+__all__ = ["SequenceSet", "find_sequences", "hflip_labels", "read_kitti_poses",
+           "read_kitti_sequence"]

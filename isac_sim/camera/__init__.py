@@ -11,7 +11,7 @@ from __future__ import annotations
 
 _EXPORTS = {
     "FrameRenderer": "render", "FrameSequence": "render", "render_sequence": "render",
-    "camera_trajectory": "render", "resolve_lighting": "render",
+    "camera_trajectory": "render", "resolve_lighting": "lighting",
     "PinholeCamera": "model", "camera_from_config": "model", "mount_transform": "model",
     "export_sequence": "kitti", "read_sequence": "kitti", "read_calib": "kitti",
     "write_preview": "preview",

@@ -32,15 +32,10 @@ from ..llvm import use_variant
 from ..progress import progress_bar
 from .integrators import make_integrator
 from .kitti import read_sequence, write_sequence_files
-from .lighting import (LUMA, TARGET_WHITE, Lighting, SkyLight, exposure_gain,  # noqa: F401
-                       resolve_lighting, sky_emitter, sky_light, sunsky_emitter)
+from .lighting import Lighting, exposure_gain, resolve_lighting, sky_emitter, sky_light
 from .model import PinholeCamera, camera_from_config, mount_transform, right_of
 from .textures import TEXTURE_VERSION
 from .visual import VISUAL_VERSION, assign, scene_shapes
-
-# LUMA, TARGET_WHITE, Lighting, SkyLight, resolve_lighting and sky_light live in .lighting and
-# are re-exported here for older callers
-# (benchmarks/render.py).
 
 RENDER_VERSION = 1
 """Bump when the renderer's output changes for the same inputs: part of the cache key."""

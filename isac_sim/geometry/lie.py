@@ -13,7 +13,6 @@ each caller keeps the one it always used so results stay bit-identical.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 def se3(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -68,6 +67,8 @@ def sionna_rotation(alpha: float, beta: float, gamma: float) -> np.ndarray:
     Rotations about z, y, x in that order (3GPP TR 38.901 eq. 7.1-4), i.e.
     ``R = Rz(alpha) @ Ry(beta) @ Rx(gamma)``; the columns are the device's local axes in world.
     """
+    from scipy.spatial.transform import Rotation  # deferred: scipy (CLI start-up)
+
     return Rotation.from_euler("ZYX", [alpha, beta, gamma]).as_matrix()
 
 
@@ -104,6 +105,8 @@ def matrix_to_vector(T: np.ndarray) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)
     shp = T.shape[:-2]
     R = T[..., :3, :3].reshape(-1, 3, 3)
+    from scipy.spatial.transform import Rotation  # deferred: scipy (CLI start-up)
+
     r = Rotation.from_matrix(R).as_rotvec().reshape(shp + (3,))
     return np.concatenate([T[..., :3, 3], r], axis=-1)
 
@@ -112,6 +115,8 @@ def vector_to_matrix(v: np.ndarray) -> np.ndarray:
     """Return SE(3) matrices ``(*, 4, 4)`` of 6-vectors ``(*, 6)`` ``[t, rotvec]`` [m, rad]."""
     v = np.asarray(v, dtype=np.float64)
     shp = v.shape[:-1]
+    from scipy.spatial.transform import Rotation  # deferred: scipy (CLI start-up)
+
     R = Rotation.from_rotvec(v.reshape(-1, 6)[:, 3:]).as_matrix().reshape(shp + (3, 3))
     T = np.zeros(shp + (4, 4))
     T[..., :3, :3] = R

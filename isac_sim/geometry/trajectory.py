@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from .lie import se3, yaw_of
 
@@ -67,6 +66,8 @@ class Trajectory:
             return Trajectory(t_s, np.repeat(TT, len(t_s), axis=0))
         tq = np.clip(t_s, tt[0], tt[-1])
         pos = np.stack([np.interp(tq, tt, TT[:, :3, 3][:, k]) for k in range(3)], -1)
+        from scipy.spatial.transform import Rotation, Slerp  # deferred: scipy (CLI start-up)
+
         rot = Slerp(tt, Rotation.from_matrix(TT[:, :3, :3]))(tq).as_matrix()
         return Trajectory(t_s, se3(rot, pos))
 

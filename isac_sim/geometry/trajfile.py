@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from .errors import InputError
 from .lie import nearest_rotation, se3
@@ -185,6 +184,8 @@ def _parse_tum(p: Path, lines: Lines, error: ErrorFactory) -> Trajectory:
         raise error(f"{p}:{lines[i][0]}",
                     f"quaternion norm {norm[i]:.6g} is not 1 (tolerance {QUAT_NORM_TOL:g})",
                     "write a unit quaternion in the order qx qy qz qw (scalar last)")
+    from scipy.spatial.transform import Rotation  # deferred: scipy (CLI start-up)
+
     R = Rotation.from_quat(q / norm[:, None]).as_matrix()
     return Trajectory(t, se3(R, xyz))
 
@@ -316,6 +317,8 @@ def write_tum_trajectory_file(path: PathLike, traj: Trajectory) -> None:
     if not v.any():
         raise ValueError("no valid pose to write: every epoch of the trajectory is missing")
     T = traj.T_world_body[v]
+    from scipy.spatial.transform import Rotation  # deferred: scipy (CLI start-up)
+
     q = Rotation.from_matrix(T[:, :3, :3]).as_quat()  # scipy order is x y z w, as TUM's
     a = np.column_stack([traj.t_s[v], T[:, :3, 3], q])
     Path(path).write_text(_lines(a), encoding="utf-8")

@@ -50,7 +50,7 @@ def run_id(scn: Scenario) -> str:
 
 def cache_dir_of(scn: Scenario) -> Path:
     """Return the scenario's cache folder: ``output.cache_dir``, else ``output.dir/.cache``."""
-    return Path(scn.output.cache_dir) if scn.output.cache_dir else Path(scn.output.dir) / ".cache"
+    return scn.output.cache_path
 
 
 def world_seed(scn: Scenario) -> int:

@@ -56,7 +56,8 @@ class Scores:
 class EpochConditions:
     """The radio condition of each radio epoch ``(E,)``: ``los`` at least one detected LOS
     link, ``nlos_only`` detected links but none LOS, ``no_link`` none detected, ``radio_fix``
-    radio-only has a fix; ``los_share`` the share of detected links in LOS (NaN without one)."""
+    radio-only has a fix; ``los_share`` the LOS-labelled links over the detected links (NaN
+    without one; the ray tracer labels only detected links, so it is their LOS share)."""
 
     los: np.ndarray
     nlos_only: np.ndarray
@@ -117,16 +118,29 @@ def _true_states(gt: Trajectory, res: FilterResult, t: np.ndarray) -> tuple[np.n
     return i, xt
 
 
-def consistency(gt: Trajectory, res: FilterResult, *, times=None) -> dict:
+#: The NEES the run reports: name and the state indices it covers (position; position + yaw).
+NEES_STATES = (("nees_pos", [0, 1, 2]), ("nees_pos_yaw", [0, 1, 2, 3]))
+
+
+def nees_series(gt: Trajectory, res: FilterResult, t: np.ndarray) -> dict[str, np.ndarray]:
+    """Return the filter's NEES at times ``t`` [s] against ground truth, one ``(len(t),)``
+    array per :data:`NEES_STATES` entry."""
+    i, xt = _true_states(gt, res, t)
+    return {name: nees(xt, res.x[i], res.P[i], idx=idx) for name, idx in NEES_STATES}
+
+
+def consistency(gt: Trajectory, res: FilterResult, *, times=None,
+                series: dict[str, np.ndarray] | None = None) -> dict:
     """Return NEES of position (3 dof) and position+yaw (4 dof), and NIS of the radio updates
     accepted inside the gate (height aiding left out: the road height is exact here), as
     :func:`fusion.consistency_summary` dicts (mean vs expected, share inside the per-sample
-    95 % chi-square interval)."""
-    t = res.t_s if times is None else times
-    i, xt = _true_states(gt, res, t)
+    95 % chi-square interval). ``series``: :func:`nees_series` at ``times`` when already
+    computed."""
+    if series is None:
+        series = nees_series(gt, res, res.t_s if times is None else times)
     out = {}
-    for name, idx in (("nees_pos", [0, 1, 2]), ("nees_pos_yaw", [0, 1, 2, 3])):
-        out[name] = consistency_summary(nees(xt, res.x[i], res.P[i], idx=idx), len(idx))
+    for name, idx in NEES_STATES:
+        out[name] = consistency_summary(series[name], len(idx))
     g = [r for r in res.gates if r.accepted and r.nis <= r.threshold and r.kind != "vo"
          and r.source != "height"]
     out["nis"] = consistency_summary(np.array([r.nis for r in g]), np.array([r.dof for r in g]))
@@ -208,13 +222,16 @@ def _vo_blocks(gt: Trajectory, vo: VOStageResult) -> dict:
     return blocks
 
 
-def _fusion_blocks(ctx: RunContext, fz: FusionResult, vo: VOStageResult | None) -> dict:
+def _fusion_blocks(ctx: RunContext, fz: FusionResult, vo: VOStageResult | None,
+                   fused_nees: dict[str, np.ndarray]) -> dict:
+    """The ``fused``, ``gating`` and ``smoothed`` blocks; ``fused_nees``: :func:`nees_series`
+    of the causal filter at the fused estimate's valid epochs."""
     gt = ctx.gt
     scores = gate_scores(fz.gate_log)
     valid_t = fz.fused.t_s[fz.fused.valid]
     allsc = scores.get("all", {})
     blocks = {"fused": dict(compare(gt, fz.fused),
-                            **_flat_consistency(consistency(gt, fz.result, times=valid_t)),
+                            **_flat_consistency(consistency(gt, fz.result, series=fused_nees)),
                             gate_precision=allsc.get("precision"),
                             gate_recall=allsc.get("recall"),
                             gate_false_rejection_rate=allsc.get("false_rejection_rate"),
@@ -228,12 +245,6 @@ def _fusion_blocks(ctx: RunContext, fz: FusionResult, vo: VOStageResult | None) 
     return blocks
 
 
-def _fused_position_nees(gt: Trajectory, fz: FusionResult) -> tuple[np.ndarray, np.ndarray]:
-    t = fz.fused.t_s[fz.fused.valid]
-    i, xt = _true_states(gt, fz.result, t)
-    return nees(xt, fz.result.x[i], fz.result.P[i], idx=[0, 1, 2]), t
-
-
 def score(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None,
           fz: FusionResult | None) -> Scores:
     """Return the :class:`Scores` of a run's stage results against its ground truth."""
@@ -245,11 +256,13 @@ def score(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None,
         estimates["vo"] = vo.trajectory
     nees_pos = nees_t = None
     if fz is not None:
-        metrics.update(_fusion_blocks(ctx, fz, vo))
+        nees_t = fz.fused.t_s[fz.fused.valid]
+        fused_nees = nees_series(gt, fz.result, nees_t)   # the metrics' NEES and the plot's
+        metrics.update(_fusion_blocks(ctx, fz, vo, fused_nees))
         estimates["fused"] = fz.fused
         if fz.smoothed is not None:
             estimates["smoothed"] = fz.smoothed
-        nees_pos, nees_t = _fused_position_nees(gt, fz)
+        nees_pos = fused_nees["nees_pos"]
     errors = {name: position_errors(gt, est, keep_missing=True) for name, est in estimates.items()}
     epochs = EpochConditions.of(radio.meas, radio.fixes)
     if fz is not None:

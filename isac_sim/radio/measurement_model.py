@@ -24,6 +24,7 @@ name up (it imports the built-in models, so they are always registered there).
 
 from __future__ import annotations
 
+import importlib
 from abc import ABC, abstractmethod
 from typing import Callable, ClassVar
 
@@ -33,6 +34,11 @@ from ..geometry.errors import InputError
 from .measurements import RadioMeasurements
 
 _REGISTRY: dict[str, Callable] = {}
+
+#: The built-in models: name -> the module that registers it, imported on first use, so
+#: checking a name (``isac-sim validate``) loads no model.
+BUILTIN_MODELS: dict[str, str] = {"geometric": "isac_sim.radio.geometric",
+                                  "signal": "isac_sim.radio.signal.model"}
 
 
 class MeasurementModel(ABC):
@@ -85,14 +91,24 @@ def register_measurement_model(name: str, *, replace: bool = False):
 
 
 def registered_measurement_models() -> tuple[str, ...]:
-    """Return the registered model names, sorted."""
-    return tuple(sorted(_REGISTRY))
+    """Return the registered model names (the built-in ones included), sorted."""
+    return tuple(sorted(set(_REGISTRY) | set(BUILTIN_MODELS)))
+
+
+def check_measurement_model(name: str) -> None:
+    """Raise the :class:`~isac_sim.geometry.errors.InputError` of
+    :func:`measurement_model_factory` when ``name`` is not registered (imports no model)."""
+    if name not in _REGISTRY and name not in BUILTIN_MODELS:
+        measurement_model_factory(name)
 
 
 def measurement_model_factory(name: str) -> Callable:
-    """Return the factory registered under ``name``; an unknown name is an
+    """Return the factory registered under ``name`` (a built-in one is imported, and so
+    registered, on first use); an unknown name is an
     :class:`~isac_sim.geometry.errors.InputError` on ``radio.measurement.model`` naming the
     registered ones."""
+    if name not in _REGISTRY and name in BUILTIN_MODELS:
+        importlib.import_module(BUILTIN_MODELS[name])
     try:
         return _REGISTRY[name]
     except KeyError:

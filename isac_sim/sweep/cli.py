@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 from ..geometry import InputError
-from ..metrics import format_metrics_table
 from .grid import plan_runs
 from .schema import load_sweep
 
@@ -58,6 +57,8 @@ def _dry_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    from ..metrics import format_metrics_table  # deferred: scipy (CLI start-up)
+
     d = Path(args.dir)
     if (d / "manifest.json").is_file():
         from .aggregate import write_report  # noqa: PLC0415  # deferred: pandas, scipy

@@ -10,7 +10,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..cache import entry, materialise  # noqa: F401  (materialise: re-exported for old callers)
+from ..cache import entry
 from ..geometry import InputError
 from ..scenario import BaseStation, FileScene, ProceduralScene, SionnaScene
 from .materials import known_materials

@@ -17,6 +17,13 @@ Modules:
 See ``docs/radio_signal.md``.
 """
 
-from .model import SignalModel, SignalModelWarning, first_path_crlb, measure_signal
-
 __all__ = ["SignalModel", "SignalModelWarning", "first_path_crlb", "measure_signal"]
+
+
+def __getattr__(name):
+    # lazy, so the schema's check of the pilot grid (.grid, numpy only) loads no estimator
+    if name in __all__:
+        import importlib
+
+        return getattr(importlib.import_module(".model", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
