@@ -183,7 +183,7 @@ def test_summary_and_table():
 
 def test_vo_eval_cli_end_to_end(tmp_path, capsys):
     from isac_sim.cli import main
-    from tests.test_vo_api import write_kitti
+    from tests.vo.test_api import write_kitti
     from tests.vo_synth import StreetWorld, default_K, drive_poses, render_sequence
 
     K = default_K()
@@ -230,7 +230,7 @@ def test_vo_eval_cli_bad_folder(tmp_path, capsys):
 def test_vo_eval_reuse_rescoring(tmp_path, capsys):
     """--reuse re-scores saved estimates: same numbers as the run that made them."""
     from isac_sim.cli import main
-    from tests.test_vo_api import write_kitti
+    from tests.vo.test_api import write_kitti
     from tests.vo_synth import StreetWorld, default_K, drive_poses, render_sequence
 
     K = default_K()
@@ -253,7 +253,7 @@ def test_vo_eval_reuse_rescoring(tmp_path, capsys):
 
 def test_vo_eval_reuse_reruns_a_learned_method_made_with_another_checkpoint(tmp_path):
     from isac_sim.vo_eval import _checkpoint_sha256, _reused_runs
-    from tests.test_vo_api import write_kitti
+    from tests.vo.test_api import write_kitti
     from tests.vo_synth import StreetWorld, default_K, drive_poses, render_sequence
 
     K = default_K()

@@ -1,7 +1,7 @@
 """The pinhole camera: intrinsics, the body mount ``T_body_cam``, projection and KITTI matrices.
 
-Conventions (DESIGN.md): body frame x forward, y left, z up; camera frame OpenCV, x right,
-y down, z forward. Pixel coordinates follow OpenCV/KITTI: the centre of pixel (col i, row j) is
+Conventions (docs/architecture.md): body frame x forward, y left, z up; camera frame OpenCV,
+x right, y down, z forward. Pixel coordinates follow OpenCV/KITTI: the centre of pixel (col i, row j) is
 at ``(u, v) = (i, j)``, so ``u = fx X / Z + cx``. A stereo rig's right camera sits at
 ``+baseline_m`` along the left camera's x axis, with the same orientation and intrinsics
 (a rectified pair, as in KITTI).

@@ -48,8 +48,8 @@ from .summary import EXEC_PREFIX, metric_columns, write_summary
 
 STATS = ("mean", "median", "p90")
 DEFAULT_PLOT_METRICS = ("*.ate_rmse_m", "*.p90_m")
-#: Aggregated when the sweep file names no metrics: the metrics.json contract of DESIGN.md
-#: (``metrics: ["*"]`` takes every numeric column).
+#: Aggregated when the sweep file names no metrics: the metrics.json contract
+#: (docs/architecture.md; ``metrics: ["*"]`` takes every numeric column).
 DEFAULT_METRICS = ("*.ate_rmse_m", "*.p50_m", "*.p90_m", "*.p95_m", "*.max_m", "*.crlb_rmse_m",
                    "*.t_rel_pct", "*.r_rel_deg_per_100m", "*.availability")
 

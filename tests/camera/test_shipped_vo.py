@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from isac_sim.scenario import load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAIR_STARTS = (40, 120, 200, 280, 360)   # camera epochs spread over the route (of ~550)
 
 

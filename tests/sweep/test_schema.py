@@ -19,7 +19,7 @@ from isac_sim.geometry import InputError
 from isac_sim.sweep.grid import expand_grid, plan_runs
 from isac_sim.sweep.schema import load_sweep, parse_axis, parse_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "scenes" / "smoke.yaml"
 
 

@@ -26,7 +26,7 @@ from isac_sim.world import build_world
 from isac_sim.world.model import Surface, World
 from isac_sim.world.ply import merge_meshes, prism_parts, write_ply
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 BOX_X = (20.0, 24.0)        # the box's front face is the plane x = 20 m
 BOX_Y = (-3.0, 1.0)

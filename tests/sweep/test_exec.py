@@ -24,7 +24,7 @@ from isac_sim.sweep.grid import plan_runs
 from isac_sim.sweep.schema import load_sweep
 from isac_sim.sweep.summary import result_columns
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "scenes" / "smoke.yaml"
 # keep every run small: a 12 m drive (20 radio epochs), 1e4 rays per source, no plots, and no
 # camera/VO (rendering and VO cost minutes per sweep here; the sweep machinery does not care
