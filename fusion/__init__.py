@@ -18,6 +18,7 @@ composition, and its :class:`FilterConfig`), :mod:`~fusion.gating`, :mod:`~fusio
 
 from .consistency import chi2_bounds, consistency_summary, nees
 from .ekf import FilterConfig, FilterResult, run_filter
+from .recovery import Anchor
 from .errors import (FusionInputError, InconsistentRatesError, NoOverlapError,
                      NotPositiveDefiniteError, TrajectoryFileError, UnknownMeasurementError)
 from .gating import GateConfig, GateRecord, nlos_rejection_scores
@@ -31,7 +32,7 @@ from .vofile import (camera_to_body, configured_covariance, overlap, poses_to_in
                      read_kitti_poses, read_tum_poses, read_vo_file)
 
 __all__ = [
-    "AoA", "AoD", "FilterConfig", "FilterResult", "FusionEKF", "FusionInputError", "GateConfig",
+    "Anchor", "AoA", "AoD", "FilterConfig", "FilterResult", "FusionEKF", "FusionInputError", "GateConfig",
     "GateRecord", "InconsistentRatesError", "Measurement", "MeasurementModel", "NoOverlapError",
     "NotPositiveDefiniteError", "PositionFix", "ProcessNoise", "StateLayout", "TDoA", "ToA",
     "TrajectoryFileError", "UnknownMeasurementError", "VOIncrement", "VOIncrements",

@@ -39,7 +39,7 @@ class ProcessNoise:
     yaw_accel_std_radps2: float = 0.2
     pos_std_m_per_sqrt_s: float = 0.02
     yaw_std_rad_per_sqrt_s: float = 0.002
-    scale_std_per_sqrt_s: float = 1e-3
+    scale_std_per_sqrt_s: float = 3e-3
     clock_std_m_per_sqrt_s: float = 0.0
     decouple_vertical: bool = True
 
@@ -130,6 +130,15 @@ def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: Process
     rate are reset to the step's (``scale R_z(yaw) t / T``, ``dyaw / T`` over its duration ``T``).
     A fraction of a step carries ``frac`` of its covariance (the step's error taken as growing
     like a random walk over it), so splitting a step at a radio epoch keeps its total.
+
+    ``Q`` is ``G Sigma_VO G^T`` with the full ``G`` of the step's error ``u = [t, rotvec]``:
+    position and velocity share the translation error (``Q_pv = frac A Sigma_tt A^T / T``,
+    ``A = scale R_z(yaw)``), heading and turn rate the rotation error
+    (``Q_yaw,rate = frac J Sigma_rr J^T / T``, ``J = d dyaw / d rotvec``), and the
+    translation-rotation correlation links all four; plus the configured random walks on
+    ``p`` and ``yaw``. ``decouple_vertical`` zeroes every entry between the vertical
+    (``p_z``, ``v_z``) and the horizontal states (``p_x, p_y, yaw, v_x, v_y, yaw_rate``); the
+    ``p_z``-``v_z`` pair keeps its own (same-error) correlation.
     """
     n = len(x)
     T = inc.t_s[k + 1] - inc.t_s[k]
@@ -137,7 +146,6 @@ def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: Process
     t = inc.translation[k]
     J = inc.dyaw_jac[k]
     C = inc.cov[k]
-    Ctt, Ctr, Crr = C[:3, :3], C[:3, 3:], C[3:, 3:]
     yaw, s = x[YAW], x[SCALE]
     Rz, dRz = rot_z(yaw), drot_z(yaw)
 
@@ -154,22 +162,34 @@ def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: Process
     F[VEL, YAW] = s * (dRz @ t) / T
     F[VEL, SCALE] = (Rz @ t) / T
     F[YAW_RATE, YAW_RATE] = 0.0
-
-    Q = np.zeros((n, n))
-    A = s * Rz
-    Ctt_w, Ctr_w = A @ Ctt @ A.T, A @ Ctr @ J     # world-frame translation blocks
     if q.decouple_vertical:
-        Ctt_w[2, :2] = Ctt_w[:2, 2] = 0.0
-        Ctr_w = Ctr_w.copy()
-        Ctr_w[2] = 0.0
-    Q[POS, POS] = frac * Ctt_w + np.eye(3) * q.pos_std_m_per_sqrt_s ** 2 * dt
-    Q[POS, YAW] = frac * Ctr_w
-    Q[YAW, POS] = Q[POS, YAW]
-    Q[YAW, YAW] = frac * (J @ Crr @ J) + q.yaw_std_rad_per_sqrt_s ** 2 * dt
-    Q[VEL, VEL] = Ctt_w / T ** 2
-    Q[VEL, YAW_RATE] = Ctr_w / T ** 2
-    Q[YAW_RATE, VEL] = Q[VEL, YAW_RATE]
-    Q[YAW_RATE, YAW_RATE] = (J @ Crr @ J) / T ** 2
+        # level body: a step's vertical translation is VO noise, not motion the scale explains,
+        # so the scale state is not tied to the height (else height aiding, correcting that
+        # noise, would drag the scale wherever it goes)
+        F[2, SCALE] = F[6, SCALE] = 0.0
+
+    # One error u = [t, rotvec] of the step drives all four blocks: the position and heading
+    # through (A, J) and the velocity and turn rate through the same (A, J) / T, so
+    # Q = G Sigma_VO G^T with the full G, W below being its shared world-frame 4x4 core.
+    A = s * Rz
+    G = np.zeros((4, 6))
+    G[:3, :3] = A
+    G[3, 3:] = J
+    W = G @ C @ G.T                          # over world [t_x, t_y, t_z, dyaw]
+    if q.decouple_vertical:
+        W[2, [0, 1, 3]] = W[[0, 1, 3], 2] = 0.0
+    # A fraction f of the step carries f of its error (random-walk split): its own error u_f
+    # has covariance f Sigma and Cov(u_f, u) = f Sigma with the whole step's u, which sets the
+    # velocity and turn rate: Q = [[f, f/T], [f/T, 1/T^2]] (x) W over ([p, yaw], [v, yaw_rate]).
+    Q = np.zeros((n, n))
+    iy = np.array([0, 1, 2, YAW])             # p, yaw
+    ir = np.array([4, 5, 6, YAW_RATE])        # v, yaw_rate
+    Q[np.ix_(iy, iy)] = frac * W
+    Q[np.ix_(iy, ir)] = frac * W / T
+    Q[np.ix_(ir, iy)] = frac * W / T
+    Q[np.ix_(ir, ir)] = W / T ** 2
+    Q[POS, POS] += np.eye(3) * q.pos_std_m_per_sqrt_s ** 2 * dt
+    Q[YAW, YAW] += q.yaw_std_rad_per_sqrt_s ** 2 * dt
     _add_bias_noise(Q, dt, q)
     return xn, F, Q
 

@@ -85,6 +85,57 @@ def snapshot_fix(x: np.ndarray, meas: Sequence[Measurement], *, probability: flo
 
 
 @dataclass(frozen=True)
+class Anchor:
+    """A position fix that vouches for itself: ``p_m (3,)`` [m] with covariance ``C_m2 (3, 3)``
+    at ``t_s`` [s], e.g. a radio-only fix that passed a RAIM test and has a protection level.
+    Anchors are not updates: :class:`TrackWatch` uses them only to notice that the state is
+    wrong and to re-initialise it. Coordinates with zero variance (a known height) are left out
+    of the test and of the reset."""
+
+    t_s: float
+    p_m: np.ndarray
+    C_m2: np.ndarray
+    hpl_m: float | None = None
+    """Horizontal protection level [m]: the fix's horizontal error is below it but for the
+    integrity risk. With it, the anchor's noise covariance alone is not trusted (an undetected
+    small fault hides inside the protection level): see :func:`anchor_disagrees`."""
+
+    @property
+    def dims(self) -> np.ndarray:
+        return np.flatnonzero(np.diag(self.C_m2) > 0)
+
+    def reset_covariance(self) -> np.ndarray:
+        """The position covariance a reset at this anchor gets: its own, widened horizontally
+        to a third of its protection level (an error inside it is all the anchor vouches for)."""
+        C = np.asarray(self.C_m2, float).copy()
+        if self.hpl_m is not None and np.isfinite(self.hpl_m):
+            C[:2, :2] += np.eye(2) * (self.hpl_m / 3.0) ** 2
+        return C
+
+
+def anchor_disagrees(x: np.ndarray, P: np.ndarray, a: Anchor, probability: float) -> bool:
+    """Whether anchor ``a`` and the state ``(x, P)`` disagree.
+
+    With a protection level: the state's horizontal position lies farther from the anchor than
+    the protection level plus the state's own ``probability`` ellipse radius (so the truth
+    cannot lie within both). Without: a chi-square test at ``probability`` on their position
+    difference over the anchor's dims, with both covariances."""
+    d = a.dims
+    if d.size == 0:
+        return False
+    if a.hpl_m is not None and np.isfinite(a.hpl_m):
+        h = d[d < 2]
+        if h.size < 2:
+            return False
+        r = np.linalg.norm(a.p_m[:2] - x[POS][:2])
+        own = np.sqrt(chi2_quantile(probability, 2) * np.linalg.eigvalsh(P[:2, :2]).max())
+        return bool(r > a.hpl_m + own)
+    r = a.p_m[d] - x[POS][d]
+    S = P[np.ix_(d, d)] + a.C_m2[np.ix_(d, d)]
+    return float(r @ np.linalg.solve(S, r)) > chi2_quantile(probability, int(d.size))
+
+
+@dataclass(frozen=True)
 class Recovery:
     """What :meth:`TrackWatch.check` did at a step.
 
@@ -112,22 +163,34 @@ class TrackWatch:
     last_ok_s: float
     t_prev_s: float
     disagree_since_s: float | None = None
+    last_short_s: float = -np.inf
 
     @classmethod
     def start(cls, gate: GateConfig, t0_s: float) -> "TrackWatch":
         """Return the watch of a run starting (in track) at ``t0_s``."""
         return cls(gate, float(t0_s), float(t0_s))
 
-    def check(self, kf: FusionEKF, here: Sequence[Measurement], t: float) -> Recovery:
+    def check(self, kf: FusionEKF, here: Sequence[Measurement], t: float,
+              anchor: Anchor | None = None, use_anchors: bool = False) -> Recovery:
         """Apply the lost-track recovery at step time ``t`` [s] to ``kf``, before the step's
-        measurements ``here`` are gated; return what was done."""
+        measurements ``here`` are gated; return what was done.
+
+        With ``use_anchors`` (the run has an anchor stream) the evidence that the state is
+        wrong is an :class:`Anchor` of this step (``anchor``, None at steps without one) that
+        disagrees with the prediction, and the reset goes to the anchor; otherwise it is a
+        consistent snapshot fix of the step's radio measurements (:func:`snapshot_fix`)."""
         gate = self.gate
         n = len(kf.x)
         radio = [m for m in here if m.is_radio_track]
-        if gate.recover_after_s is None or count_sources(radio) < gate.recover_min_sources:
+        if gate.recover_after_s is None:
             self.disagree_since_s = None
             return Recovery()
         prob = gate.probability or 0.99
+        if use_anchors:
+            return self._check_anchor(kf, anchor, t, prob)
+        if count_sources(radio) < gate.recover_min_sources:
+            self.disagree_since_s = None
+            return Recovery()
         snap, disagree = None, False
         if any(kf.innovation(m.model, m.z)[2] > gate.threshold(m.model.dim) for m in radio):
             # some would be rejected: does a consistent snapshot fix of this epoch disagree with
@@ -142,32 +205,63 @@ class TrackWatch:
         since = (t if since is None else since) if disagree else None
         if disagree and (t - since >= gate.recover_after_s or
                          t - self.last_ok_s > gate.recover_after_s):
-            # re-initialise the kinematic states (a new track): a prediction whose F is zero on
-            # position, heading, velocity and turn rate, so neither the filter nor the smoother
-            # carries anything across the reset but the VO scale (and clock). Position from the
-            # snapshot; the others keep their means and variances, the heading's widened.
-            kin = np.r_[0:YAW_RATE + 1]
-            F = np.eye(n)
-            F[kin, :] = 0.0
-            Q = np.zeros((n, n))
-            Q[POS, POS] = snap[1]
-            rest = np.r_[YAW:YAW_RATE + 1]
-            Q[np.ix_(rest, rest)] = kf.P[np.ix_(rest, rest)]
-            Q[YAW, :] = Q[:, YAW] = 0.0
-            Q[YAW, YAW] = max(gate.recover_yaw_std_rad ** 2, kf.P[YAW, YAW])
-            xn = kf.x.copy()
-            xn[POS] = snap[0]
-            kf.propagate(xn, F, Q)
-            self.disagree_since_s = None
-            return Recovery(True, F, True)
+            return self._reinitialise(kf, snap[0], snap[1])
         self.disagree_since_s = since
-        if snap is None and t - self.last_ok_s > gate.recover_after_s:
-            # everything rejected for long and no trustworthy snapshot: widen P until the gate
-            # reopens
+        if (snap is None and t - self.last_ok_s > gate.recover_after_s
+                and t - self.last_short_s <= gate.recover_after_s):
+            # everything rejected for long, no trustworthy snapshot, and ranges shorter than
+            # predicted beyond the gate (which no NLOS path makes: the state is wrong): widen P
+            # until the gate reopens. Ranges that are only too long say nothing against the
+            # state (an NLOS-only stretch): then the prediction is kept as it is.
             f = gate.recover_inflation ** min(t - self.t_prev_s, 1.0)
             kf.propagate(kf.x, np.eye(n), (f - 1.0) * kf.P)
             return Recovery(True, np.eye(n), False)
         return Recovery()
+
+    def _check_anchor(self, kf: FusionEKF, anchor: Anchor | None, t: float, prob: float
+                      ) -> Recovery:
+        """The anchor rule of :meth:`check`: re-initialise at the anchor once anchors have
+        disagreed with the prediction for ``recover_after_s`` (a step without an anchor
+        neither starts nor ends a disagreement)."""
+        if anchor is None:
+            return Recovery()
+        if not anchor_disagrees(kf.x, kf.P, anchor, prob):
+            self.disagree_since_s = None
+            return Recovery()
+        if self.disagree_since_s is None:
+            self.disagree_since_s = t
+        if t - self.disagree_since_s >= self.gate.recover_after_s:
+            p = kf.x[POS].copy()
+            C = kf.P[POS, POS].copy()
+            d = anchor.dims
+            p[d] = anchor.p_m[d]
+            C[np.ix_(d, d)] = anchor.reset_covariance()[np.ix_(d, d)]
+            keep = np.setdiff1d(np.arange(3), d)
+            C[np.ix_(d, keep)] = C[np.ix_(keep, d)] = 0.0
+            return self._reinitialise(kf, p, C)
+        return Recovery()
+
+    def _reinitialise(self, kf: FusionEKF, p: np.ndarray, C: np.ndarray) -> Recovery:
+        """Re-initialise the kinematic states (a new track) at position ``p (3,)`` with
+        covariance ``C (3, 3)``: a prediction whose F is zero on position, heading, velocity
+        and turn rate, so neither the filter nor the smoother carries anything across the
+        reset but the VO scale (and clock). Heading, velocity and turn rate keep their means
+        and variances (decorrelated), the heading's widened to ``recover_yaw_std_rad``."""
+        n = len(kf.x)
+        kin = np.r_[0:YAW_RATE + 1]
+        F = np.eye(n)
+        F[kin, :] = 0.0
+        Q = np.zeros((n, n))
+        Q[POS, POS] = C
+        rest = np.r_[YAW:YAW_RATE + 1]
+        Q[np.ix_(rest, rest)] = kf.P[np.ix_(rest, rest)]
+        Q[YAW, :] = Q[:, YAW] = 0.0
+        Q[YAW, YAW] = max(self.gate.recover_yaw_std_rad ** 2, kf.P[YAW, YAW])
+        xn = kf.x.copy()
+        xn[POS] = p
+        kf.propagate(xn, F, Q)
+        self.disagree_since_s = None
+        return Recovery(True, F, True)
 
     def record(self, m: Measurement, rec: GateRecord, recovery: Recovery, t: float
                ) -> GateRecord:
@@ -178,6 +272,8 @@ class TrackWatch:
             rec = replace(rec, forced=True)
         if rec.accepted and rec.nis <= rec.threshold and m.is_radio_track:
             self.last_ok_s = t
+        if rec.accepted and rec.nis > rec.threshold and rec.kind == "toa" and m.is_radio_track:
+            self.last_short_s = t        # a short range taken beyond the gate (one-sided rule)
         return rec
 
     def end_step(self, t: float) -> None:

@@ -11,7 +11,8 @@ from .state import state_residual, wrap_angle, YAW
 
 
 def rts_arrays(x: np.ndarray, P: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray,
-               F: np.ndarray, *, residual=state_residual) -> tuple[np.ndarray, np.ndarray]:
+               F: np.ndarray, *, residual=state_residual, cut: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Return smoothed means ``(K, n)`` and covariances ``(K, n, n)``.
 
     ``x, P``: filtered posteriors; ``x_prior, P_prior``: predictions into each step; ``F[k]``:
@@ -19,10 +20,16 @@ def rts_arrays(x: np.ndarray, P: np.ndarray, x_prior: np.ndarray, P_prior: np.nd
     predictions are the stored nonlinear ones, so this is the extended RTS smoother:
     ``C_k = P_k F_{k+1}^T (P^-_{k+1})^-1``, ``x^s_k = x_k + C_k (x^s_{k+1} - x^-_{k+1})``,
     ``P^s_k = P_k + C_k (P^s_{k+1} - P^-_{k+1}) C_k^T``; ``residual`` wraps angle differences.
+    ``cut (K,)``: steps whose prediction the filter widened because it found itself
+    inconsistent (innovation monitoring, lost-track inflation); the smoother does not carry
+    later information back across them (``C = 0``), for the model it would do so with was the
+    one found wrong there.
     """
     K = len(x)
     xs, Ps = x.copy(), P.copy()
     for k in range(K - 2, -1, -1):
+        if cut is not None and cut[k + 1]:
+            continue                        # x^s_k = x_k, P^s_k = P_k
         Pp = P_prior[k + 1]
         PFt = P[k] @ F[k + 1].T
         try:
@@ -38,6 +45,6 @@ def rts_arrays(x: np.ndarray, P: np.ndarray, x_prior: np.ndarray, P_prior: np.nd
 def rts_smooth(res: FilterResult) -> FilterResult:
     """Return a copy of the filter history ``res`` with ``x``/``P`` replaced by the RTS-smoothed
     ones (priors, ``F`` and the gate log are the filter's)."""
-    xs, Ps = rts_arrays(res.x, res.P, res.x_prior, res.P_prior, res.F)
+    xs, Ps = rts_arrays(res.x, res.P, res.x_prior, res.P_prior, res.F, cut=res.widened)
     xs[:, YAW] = wrap_angle(xs[:, YAW])
     return replace(res, x=xs, P=Ps)

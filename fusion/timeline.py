@@ -41,10 +41,15 @@ class Measurement:
     z: np.ndarray
     track: bool = True
     """Whether accepting it counts as the filter being in track (False for aiding such as a
-    known road height, which never disagrees with a lost filter)."""
+    known road height, which never disagrees with a lost filter, and is never gated out)."""
     id: Any = None
     """Opaque identifier of the caller's, copied into the measurement's gate record
     (:attr:`~fusion.gating.GateRecord.measurement_id`); the filter never reads it."""
+    nlos_prior: float | None = None
+    """Prior probability [0, 1] that the link this measurement comes from is NLOS, from what
+    the receiver observes (e.g. the first path's power against the line-of-sight path loss);
+    None: unknown (the link is gated by the chi-square test alone). See
+    :func:`fusion.ekf.link_nlos_posterior`."""
 
     @property
     def is_radio_track(self) -> bool:

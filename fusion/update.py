@@ -91,16 +91,22 @@ class FusionEKF:
         return y, S, float(y @ np.linalg.solve(S, y))
 
     def update(self, t_s: float, model: MeasurementModel, z, *, force: bool = False,
-               measurement_id: Any = None) -> GateRecord:
+               veto: bool = False, accept: bool = False, measurement_id: Any = None
+               ) -> GateRecord:
         """Gate, weight and (if accepted) apply measurement ``z`` of ``model``; return the record.
 
-        ``force`` skips the gate and the Huber weight; ``measurement_id`` is copied into the
-        record.
+        ``force`` skips the gate and the Huber weight; ``veto`` rejects the measurement whatever
+        its NIS (its link failed the gate on another observable); ``accept`` takes it whatever
+        its NIS (its link passed the NLOS test), with its Huber weight; ``measurement_id`` is
+        copied into the record.
         """
         z = np.asarray(z, dtype=float).reshape(-1)
         y, S, nis = self.innovation(model, z)
         dof = model.dim
         ok, w, thr = gate_measurement(self.gate, model.kind, y, nis, dof, force=force)
+        if accept and not veto and np.isfinite(nis):
+            ok, w = True, self.gate.weight(nis, dof)
+        ok = ok and not veto
         if ok:
             self.kf.update(z.reshape(-1, 1), lambda x: model.H(x[:, 0]),
                            lambda x: model.h(x[:, 0]).reshape(-1, 1), R=model.R / w,

@@ -26,6 +26,11 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_validate(args) -> int:
     scn = load_scenario(args.scenario, args.set)
     check_measurement_model(scn.radio.measurement.model)  # the name against the registry
+    if scn.trajectory.kind == "file":  # its poses against the scene (no tracing)
+        from .pipeline.context import body_cam_of  # deferred: scipy, the world's modules
+        from .trajectory import check_trajectory  # deferred: the world's modules
+
+        check_trajectory(scn, body_cam_of(scn))
     print(f"{args.scenario}: ok ({scn.name}, seed {scn.seed}, {len(scn.radio.base_stations)} "
           f"base stations, {scn.radio.frequency_hz / 1e9:g} GHz)")
     return 0

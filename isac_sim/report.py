@@ -141,19 +141,19 @@ def plot_error_time(path: Path, t_s, errors: dict[str, np.ndarray], peb=None, lo
 
 
 def plot_consistency(path: Path, nees_t_s: np.ndarray, nees_pos: np.ndarray,
-                     gate_log) -> None:
-    """NEES of the fused position over time (``nees_pos`` at ``nees_t_s``) with its 95 %
-    chi-square band, and the NIS histogram of the radio updates accepted inside the gate
+                     gate_log, dof: int = 3) -> None:
+    """NEES of the fused position over time (``nees_pos`` at ``nees_t_s``, ``dof`` degrees of
+    freedom: 2 when the height is pinned by height aiding) with its 95 % chi-square band, and the NIS histogram of the radio updates accepted inside the gate
     (``gate_log`` rows) against the chi-square densities."""
     from scipy.stats import chi2  # deferred: scipy.stats (slow import)
 
     plt = plot_backend()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.8))
     a1.semilogy(nees_t_s, nees_pos, ".", ms=2.5, color=COLORS["fused"],
-                label="NEES (position, 3 dof)")
-    lo, hi = chi2.ppf([0.025, 0.975], 3)
-    a1.axhspan(lo, hi, color="tab:green", alpha=0.12, label="95 % chi-square(3) band")
-    a1.axhline(3.0, color="k", lw=0.7, ls="--", label="expected (3)")
+                label=f"NEES (position, {dof} dof)")
+    lo, hi = chi2.ppf([0.025, 0.975], dof)
+    a1.axhspan(lo, hi, color="tab:green", alpha=0.12, label=f"95 % chi-square({dof}) band")
+    a1.axhline(float(dof), color="k", lw=0.7, ls="--", label=f"expected ({dof})")
     a1.set_xlabel("time [s]")
     a1.set_ylabel("NEES")
     a1.legend(fontsize=7, loc="upper left")
@@ -244,7 +244,10 @@ def _fusion_lines(metrics: dict, *, plots: bool) -> list[str]:
                          f"{p(s['false_rejection_rate'])} |")
         lines.append("")
     lines += ["### Consistency", "",
-              f"- NEES of position (3 dof): mean {_num(f.get('nees_pos_mean'))} (expected 3), "
+              f"- NEES of position ({f.get('nees_pos_states', 'xyz')}, {f.get('nees_pos_dof', 3)} dof): "
+              f"mean {_num(f.get('nees_pos_mean'))} (expected {_num(f.get('nees_pos_expected'))}; "
+              f"95 % batch-means interval of the mean {_num(f.get('nees_pos_mean_lo'))}-"
+              f"{_num(f.get('nees_pos_mean_hi'))}), "
               f"{_num(f.get('nees_pos_inside95'), pct=True)} of epochs inside the 95 % band",
               f"- NIS of accepted radio updates: mean {_num(f.get('nis_mean'))} (expected "
               f"{_num(f.get('nis_expected'))}), {_num(f.get('nis_inside95'), pct=True)} inside "
@@ -329,7 +332,7 @@ def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=No
                     ep.los_share, times=times, nlos=ep.nlos_only, outage=~ep.radio_fix)
     if fusion is not None:
         plot_consistency(plots / "consistency.png", scores.fused_nees_t_s, scores.fused_nees_pos,
-                         fusion.gate_log)
+                         fusion.gate_log, dof=int(scores.metrics["fused"].get("nees_pos_dof", 3)))
     if camera is not None:
         write_preview(camera.frames, plots, indices=camera.preview_positions())
 

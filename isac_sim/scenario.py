@@ -122,13 +122,62 @@ class WaypointTrajectory(Strict):
 
 
 class FileTrajectory(Strict):
-    """Ground-truth poses from a KITTI (12 numbers a line) or TUM file."""
+    """Ground-truth poses from a KITTI (12 numbers a line) or TUM file, placed in the scene.
+
+    ``frame: body`` (default): UE body poses (x forward, y left, z up) in a world frame that is
+    the scene's ENU frame turned by ``yaw_deg`` about +z and shifted by ``offset_m``:
+    ``p_scene = Rz(yaw_deg) p_file + offset_m``.
+
+    ``frame: camera``: poses of the camera (OpenCV axes: x right, y down, z forward), e.g. KITTI
+    odometry ground truth as it is (relative to the first camera pose), mounted on the body as
+    ``camera.mount``. The first body pose is put level at ``origin_m`` heading ``yaw_deg``; the
+    others keep their motion relative to it (see :func:`isac_sim.trajectory.camera_file_to_body`).
+    """
 
     kind: Literal["file"]
     path: Path
     format: Literal["auto", "kitti", "tum"] = "auto"
     rate_hz: Annotated[float, Field(gt=0, le=1000)] = 10.0
     """Pose rate for KITTI files, which carry no timestamps."""
+    frame: Literal["body", "camera"] = "body"
+    """Whose poses the file holds: the UE body's in a world frame (``body``) or the camera's
+    (``camera``: OpenCV axes, mounted as ``camera.mount``, as KITTI ground truth is)."""
+    yaw_deg: float = 0.0
+    """``camera``: heading of the first pose, from +x (east) towards +y (north) [deg];
+    ``body``: rotation of the file's world frame about +z into the scene's [deg]."""
+    offset_m: Vec3 | None = None
+    """``body``: where the file's world origin lies in the scene [m] (default [0, 0, 0])."""
+    origin_m: tuple[float, float] | Vec3 | None = None
+    """``camera``: where the first body pose goes in the scene [m]: ``[x, y]`` puts it
+    ``height_m`` above the ground there, ``[x, y, z]`` at z (default [0, 0])."""
+    height_m: NonNegFloat | None = None
+    """``camera``: height of the body origin (the UE) above the ground at ``origin_m`` [m]
+    (default 1.5); later poses rise and fall with the file's own heights."""
+    follow_ground: bool = False
+    """``camera``: put every pose ``height_m`` above the ground under it instead (drops the
+    file's heights, e.g. a hilly KITTI route in a flat scene)."""
+
+    @model_validator(mode="after")
+    def _frame_keys(self):
+        if self.frame == "body":
+            for key in ("origin_m", "height_m"):
+                if getattr(self, key) is not None:
+                    raise ValueError(f"{key}: is for frame: camera; body poses carry their own "
+                                     "position (fix: place a body file with offset_m and yaw_deg,"
+                                     " or set frame: camera)")
+            if self.follow_ground:
+                raise ValueError("follow_ground: is for frame: camera (fix: remove it, or set "
+                                 "frame: camera)")
+        else:
+            if self.offset_m is not None:
+                raise ValueError("offset_m: is for frame: body (fix: place a camera file with "
+                                 "origin_m and yaw_deg)")
+            if self.origin_m is not None and len(self.origin_m) == 3 and (
+                    self.height_m is not None or self.follow_ground):
+                raise ValueError("origin_m: [x, y, z] fixes the height, and so do height_m / "
+                                 "follow_ground (fix: give origin_m as [x, y], or drop height_m "
+                                 "and follow_ground)")
+        return self
 
 
 TrajectoryConfig = Annotated[Union[DriveTrajectory, WaypointTrajectory, FileTrajectory],
@@ -229,6 +278,11 @@ class MeasurementConfig(Strict):
     clock_offset_std_s: NonNegFloat = 0.0
     """Std of a UE clock offset common to all base stations at an epoch [s]; > 0 makes ToA
     unusable on its own, which is what TDoA is for."""
+    clock_drift_ppm: Annotated[float, Field(ge=-100, le=100)] = 0.0
+    """Constant frequency offset of the UE clock [ppm]: its offset grows by ``ppm * 1e-6`` s
+    per second (:mod:`isac_sim.radio.clock`)."""
+    clock_random_walk_s_per_sqrt_s: NonNegFloat = 0.0
+    """Random-walk (Wiener) part of the UE clock offset [s/sqrt(s)]."""
     detection_snr_db: float = 0.0
     """Post-processing SNR below which a link yields no measurement [dB]."""
     min_std_toa_s: NonNegFloat = 0.0
@@ -291,14 +345,46 @@ class RadioConfig(Strict):
 
 
 class PositioningConfig(Strict):
-    """Radio-only positioning (weighted least squares / Gauss-Newton)."""
+    """Radio-only positioning (weighted least squares / Levenberg-Marquardt) with RAIM fault
+    detection and exclusion and ARAIM-like protection levels (``docs/radio.md``, Integrity)."""
 
     solve_height: bool = False
     """Estimate z too; with False the UE height is taken as known (a car on the road)."""
     robust: bool = True
-    """Reject one NLOS outlier per epoch by leave-one-out residual tests where redundancy allows."""
-    gate_chi2: Annotated[float, Field(gt=0, lt=1)] = 0.99
+    """RAIM fault detection and exclusion: when the all-in-view chi-square test fails, use the
+    largest link subset (1, 2, ... links removed) that passes its own test."""
+    gate_chi2: Annotated[float, Field(gt=0, lt=1)] | None = None
+    """Deprecated: when set, the tests' false-alarm probability is ``1 - gate_chi2`` (it was
+    the chi-square quantile of the leave-one-out gate); use ``false_alarm_probability``."""
     max_iterations: Annotated[int, Field(ge=1, le=100)] = 20
+    integrity: bool = True
+    """Monitor integrity: NLOS fault priors per link, protection levels, and no fix where the
+    receiver cannot vouch for one. False: every solution is a fix, protection levels NaN."""
+    integrity_risk: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
+    """Probability per epoch that the horizontal (and, with ``solve_height``, vertical) error
+    exceeds its protection level undetected. 1e-3 is far looser than aviation's 1e-7 per
+    approach (RTCA DO-229 / ARAIM LPV-200, Blanch et al. 2015) because the link fault priors
+    of a city are 10^-2 .. 1, not 10^-5 per satellite; it is what a run of 10^3 .. 10^4
+    epochs can verify."""
+    false_alarm_probability: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
+    """False-alarm probability per epoch of the chi-square test and (shared over the fault
+    modes) of the solution-separation tests. 1e-3: each false alarm costs a fix (continuity),
+    and an availability of 95 % needs the two tests' false alarms well below 5 %; ARAIM's
+    continuity budget is far tighter still (Blanch et al. 2015)."""
+    alert_limit_m: Annotated[float, Field(gt=0)] = 10.0
+    """Horizontal alert limit [m]: a fix is available for the operation when its HPL is below
+    it (``availability_al``). 10 m: road level (which street; about half a city street's
+    width between facades); lane level (~3 m) or automated driving (Reid et al.,
+    "Localization requirements for autonomous vehicles", SAE Int. J. CAV 2(3), 2019) need
+    tighter bounds than two or three base stations give at 100 m ranges."""
+    min_fault_prob: Annotated[float, Field(gt=0, lt=0.5)] = 0.01
+    """Floor (and 1 - ceiling) of each link's NLOS prior: a link that looks like line of sight
+    can still be a strong specular reflection (``isac_sim/radio/nlos.py``)."""
+    nlos_excess_loss: bool = True
+    """Update the TR 38.901 LOS-probability prior with the first path's excess loss over free
+    space (TR 38.901 UMi LOS/NLOS path-loss models); False: the range prior alone."""
+    max_faults: Annotated[int, Field(ge=1, le=16)] | None = None
+    """Most links removed by exclusion and monitored together; None: all, up to 128 subsets."""
 
 
 # --------------------------------------------------------------------------- camera
@@ -395,11 +481,35 @@ class CameraConfig(Strict):
 
 
 # --------------------------------------------------------------------------- vo
-class VOConfig(Strict):
-    """Where the visual odometry comes from: a model run on the rendered camera frames, or an
-    external VO/SLAM trajectory file (``method: file``) fused as it is."""
+class VOEmulation(Strict):
+    """``vo.method: emulated``: VO steps drawn around the true motion from a stated error model
+    (:mod:`vo.emulate`), for studies where the camera is not the point."""
 
-    method: Literal["clstm", "deepvo", "geometric_mono", "geometric_stereo", "file"] = "clstm"
+    trans_std_frac: NonNegFloat = 0.02
+    """Translation noise std per axis as a share of the step length [-]."""
+    trans_std_min_m: PosFloat = 0.005
+    rot_std_rad: NonNegFloat = 0.002
+    """Rotation noise std per axis and step [rad]."""
+    rot_std_per_rad: NonNegFloat = 0.02
+    """Rotation noise std added per radian turned [-]."""
+    scale_error: Annotated[float, Field(gt=-0.5, lt=0.5)] = 0.0
+    """Constant scale error of the translations (0.05: 5 % too long) [-]; not in the declared
+    covariance."""
+    scale_drift_per_sqrt_m: NonNegFloat = 0.0
+    """Random-walk scale drift [1/sqrt(m)] (monocular VO); not in the declared covariance."""
+    dropout_probability: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    """Probability that a step fails (reported invalid) [-]."""
+    rate_hz: PosFloat | None = None
+    """Frame rate of the emulated VO (default ``camera.rate_hz``, else 10 Hz)."""
+
+
+class VOConfig(Strict):
+    """Where the visual odometry comes from: a model run on the rendered camera frames, an
+    external VO/SLAM trajectory file (``method: file``) fused as it is, or an emulated VO with a
+    stated error model (``method: emulated``, no camera needed)."""
+
+    method: Literal["clstm", "deepvo", "geometric_mono", "geometric_stereo", "file",
+                    "emulated"] = "clstm"
     checkpoint: str = "default"
     """Learned methods: a shipped checkpoint name (``default``) or a path."""
     path: Path | None = None
@@ -428,6 +538,8 @@ class VOConfig(Strict):
     """``cov_model: fixed``: std of each translation component of a step [m]."""
     fixed_std_rad: PosFloat = 0.002
     """``cov_model: fixed``: std of each rotation-vector component of a step [rad]."""
+    emulate: VOEmulation = VOEmulation()
+    """``method: emulated``: the error model (:mod:`vo.emulate`)."""
 
     @model_validator(mode="after")
     def _file(self):
@@ -449,7 +561,7 @@ class FusionProcessNoise(Strict):
     pos_std_m_per_sqrt_s: NonNegFloat = 0.02
     """Random walk added to each VO prediction [m/sqrt(s)] (what VO's covariance misses)."""
     yaw_std_rad_per_sqrt_s: NonNegFloat = 0.002
-    scale_std_per_sqrt_s: NonNegFloat = 1.0e-3
+    scale_std_per_sqrt_s: NonNegFloat = 3.0e-3
     """Random walk of the monocular VO scale state [1/sqrt(s)]."""
     clock_std_m_per_sqrt_s: NonNegFloat = 0.0
     """Random walk of the clock-bias state [m/sqrt(s)] (TDoA with a synchronised UE clock)."""
@@ -462,8 +574,12 @@ class FusionInit(Strict):
     """Initial state of the fusion EKF."""
 
     source: Literal["truth", "radio"] = "truth"
-    """``truth``: the true start pose (a known start, as VO-only is anchored), perturbed by a
-    draw from the stated stds; ``radio``: the first radio fix, heading from the fixes' motion."""
+    """``truth``: the true start pose (a known start, the one VO-only is anchored at), with the
+    stated stds as its covariance; ``radio``: the first radio fix, heading from the fixes'
+    motion."""
+    perturb: bool = False
+    """``truth``: add an error drawn from the stated stds to the start (an uncertain start; then
+    VO-only, anchored at the true pose, starts better informed than the filter)."""
     pos_std_m: PosFloat = 1.0
     yaw_std_deg: PosFloat = 5.0
     speed_std_mps: PosFloat = 2.0

@@ -13,11 +13,16 @@ slows down at exactly ``max_accel_mps2`` (braking is done before a turn, not in 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .geometry import InputError, Trajectory, pose_from_xyz_yaw, read_trajectory
-from .scenario import DriveTrajectory, FileTrajectory, WaypointTrajectory
+from .geometry import InputError, Trajectory, pose_from_xyz_yaw, read_trajectory, se3_inv
+from .geometry.trajfile import data_lines
+from .scenario import DriveTrajectory, FileTrajectory, ProceduralScene, WaypointTrajectory
+from .world import World, build_world
+from .world.procedural import generate_layout
+from .world.route import check_route
 
 WAYPOINT_CORNER_RADIUS_M = 5.0
 """Radius of the arcs that round the corners of a waypoint path [m] (smaller where the legs are
@@ -394,32 +399,170 @@ def _waypoints(cfg: WaypointTrajectory, world) -> Trajectory:
 
 
 # ------------------------------------------------------------------------------- file
-def _file(cfg: FileTrajectory, world) -> Trajectory:
-    traj = read_trajectory(cfg.path, format=cfg.format, rate_hz=cfg.rate_hz)
+FILE_HEIGHT_M = 1.5
+"""Default ``height_m`` of camera-frame trajectory files: the UE above the ground [m]."""
+CAMERA_LIKE_CLIMB_M = 10.0
+"""A ``frame: body`` file whose poses move along their own z axis (as camera poses do) is
+rejected once it climbs this far above the ground [m]."""
+
+
+def camera_file_to_body(T_file_cam: np.ndarray, T_body_cam: np.ndarray,
+                        T_world_body0: np.ndarray) -> np.ndarray:
+    """Return body poses ``T_world_body (N, 4, 4)`` of camera poses ``T_file_cam (N, 4, 4)``.
+
+    The file's camera (OpenCV axes, KITTI ground truth) sits on the body at ``T_body_cam``
+    (:func:`isac_sim.camera.model.mount_transform`), so ``T_file_body = T_file_cam T_body_cam^-1``;
+    one rigid transform ``A = T_world_body0 T_file_body[0]^-1`` then puts the first body pose at
+    ``T_world_body0`` (level, at the origin, heading yaw) and every later one where its motion
+    relative to the first takes it: ``T_world_body[k] = A T_file_body[k]``. This is the same as
+    chaining the file's camera increments carried into the body (``vo.frame: camera``).
+    """
+    T_file_body = np.asarray(T_file_cam, float) @ se3_inv(np.asarray(T_body_cam, float))
+    A = np.asarray(T_world_body0, float) @ se3_inv(T_file_body[0])
+    return A @ T_file_body
+
+
+def body_file_to_scene(T_file_body: np.ndarray, yaw_deg: float, offset_m) -> np.ndarray:
+    """Return ``Rz(yaw_deg) T + offset_m`` of body poses ``(N, 4, 4)`` in a file's world frame."""
+    A = pose_from_xyz_yaw(np.asarray(offset_m, float)[None], np.radians([yaw_deg]))[0]
+    return A @ np.asarray(T_file_body, float)
+
+
+def _forward_axis(T: np.ndarray) -> str | None:
+    """Return the own axis the poses ``(N, 4, 4)`` mostly move along (``"x"``, ``"z"``, ...), or
+    None when no axis carries 80 % of the motion: a car's body moves along its x, a camera (OpenCV
+    axes) along its z."""
+    d = np.diff(T[:, :3, 3], axis=0)
+    local = np.einsum("kji,kj->ki", T[:-1, :3, :3], d)   # R_k^T dp_k
+    step = np.linalg.norm(local, axis=1)
+    if len(step) == 0 or step.sum() < 1e-6:
+        return None
+    share = np.abs(local).sum(axis=0) / np.abs(local).sum()
+    i = int(np.argmax(share))
+    return "xyz"[i] if share[i] >= 0.8 else None
+
+
+def _frame_hint(T_file: np.ndarray, frame: str) -> str | None:
+    """Return a hint when the file's poses look like the other frame, else None."""
+    axis = _forward_axis(T_file)
+    if frame == "body" and axis == "z":
+        return ("is frame: body right? the poses move along their own z axis, as camera poses "
+                "(x right, y down, z forward) do: set trajectory.frame: camera")
+    if frame == "camera" and axis == "x":
+        return ("is frame: camera right? the poses move along their own x axis, as body poses "
+                "(x forward, y left, z up) do: set trajectory.frame: body")
+    return None
+
+
+def _line_of(path, k: int) -> str:
+    """Return ``"file:line"`` of pose ``k`` of a trajectory file (comments and blanks skipped)."""
+    p, lines = data_lines(path)
+    return f"{p.name}:{lines[k][0]}" if k < len(lines) else p.name
+
+
+def _file_fix(cfg: FileTrajectory, hint: str | None, kind: str) -> str:
+    if hint is not None:
+        return hint
+    if cfg.frame == "camera":
+        return {"outside": "move trajectory.origin_m or turn trajectory.yaw_deg so the route fits "
+                           "the scene",
+                "underground": "raise trajectory.height_m, or set trajectory.follow_ground: true "
+                               "for a hilly route in a flat scene",
+                "building": "move trajectory.origin_m or turn trajectory.yaw_deg so the route "
+                            "runs along the streets"}[kind]
+    return {"outside": "check that the file is in the scene's frame (ENU, metres), or shift it "
+                       "with trajectory.offset_m / yaw_deg",
+            "underground": "check that the file is in the scene's frame (ENU, metres, z up), or "
+                           "raise it with trajectory.offset_m",
+            "building": "check that the file is in the scene's frame (ENU, metres), or shift it "
+                        "with trajectory.offset_m / yaw_deg"}[kind]
+
+
+def place_file_poses(cfg: FileTrajectory, T_file: np.ndarray, world,
+                     T_body_cam: np.ndarray | None = None) -> np.ndarray:
+    """Return the body poses ``(N, 4, 4)`` in the scene of a file's poses ``T_file (N, 4, 4)``.
+
+    ``frame: body``: :func:`body_file_to_scene` with ``yaw_deg`` and ``offset_m``; ``frame:
+    camera``: :func:`camera_file_to_body` with the camera mount ``T_body_cam`` (required:
+    :func:`isac_sim.camera.model.mount_transform` of ``camera.mount``), the first body pose at
+    ``origin_m`` (``[x, y]``: ``height_m`` above ``world.ground_z``) heading ``yaw_deg``;
+    ``follow_ground`` then puts every pose ``height_m`` above the ground under it.
+    """
+    if cfg.frame == "body":
+        return body_file_to_scene(T_file, cfg.yaw_deg, cfg.offset_m or (0.0, 0.0, 0.0))
+    if T_body_cam is None:
+        raise TypeError("a frame: camera trajectory file needs the camera mount T_body_cam")
+    o = cfg.origin_m if cfg.origin_m is not None else (0.0, 0.0)
+    h = cfg.height_m if cfg.height_m is not None else FILE_HEIGHT_M
+    z0 = o[2] if len(o) == 3 else float(world.ground_z(np.array([o[:2]], float))[0]) + h
+    T0 = pose_from_xyz_yaw(np.array([[o[0], o[1], z0]]), np.radians([cfg.yaw_deg]))[0]
+    T = camera_file_to_body(T_file, T_body_cam, T0)
+    if cfg.follow_ground:
+        T[:, 2, 3] = world.ground_z(T[:, :2, 3]) + h
+    return T
+
+
+def _file(cfg: FileTrajectory, world, T_body_cam: np.ndarray | None = None) -> Trajectory:
+    raw = read_trajectory(cfg.path, format=cfg.format, rate_hz=cfg.rate_hz)
+    traj = Trajectory(raw.t_s, place_file_poses(cfg, raw.T_world_body, world, T_body_cam))
     v = np.flatnonzero(traj.valid)
-    names = world.building_names_at(traj.pos_m[v])
-    for k, n in zip(v, names):
-        if n is not None:
-            x, y, z = traj.pos_m[k]
+
+    def fix(kind: str) -> str:
+        return _file_fix(cfg, _frame_hint(raw.T_world_body[v], cfg.frame), kind)
+
+    check_route(world, traj.pos_m[v], traj.t_s[v], field="trajectory.path",
+                where=lambda i: _line_of(cfg.path, int(v[i])), fix=fix)
+    if cfg.frame == "body" and _forward_axis(raw.T_world_body[v]) == "z":
+        # camera poses read as body poses climb along the camera's forward axis
+        above = traj.pos_m[v, 2] - world.ground_z(traj.pos_m[v, :2])
+        high = np.flatnonzero(above > CAMERA_LIKE_CLIMB_M)
+        if len(high):
+            i = int(high[0])
+            x, y, z = traj.pos_m[v[i]]
             raise InputError("trajectory.path",
-                             f"pose {k} (t = {traj.t_s[k]:.2f} s) at ({x:.1f}, {y:.1f}, {z:.1f}) "
-                             f"is inside building {n}",
-                             "check that the file is in the scene's frame (ENU, metres)")
+                             f"pose {int(v[i])} (t = {traj.t_s[v[i]]:.2f} s, "
+                             f"{_line_of(cfg.path, int(v[i]))}) at ({x:.1f}, {y:.1f}, {z:.1f}) "
+                             f"is {above[i]:.0f} m above the ground, and the poses move along "
+                             "their own z axis as camera poses (x right, y down, z forward) do",
+                             "is frame: body right? for KITTI ground truth set "
+                             "trajectory.frame: camera")
     return traj
 
 
+def check_trajectory(scn, T_body_cam: np.ndarray | None = None) -> None:
+    """Check a scenario's ``kind: file`` trajectory against its scene without tracing (what
+    ``isac-sim validate`` runs): the file reads, and its poses, placed in the scene (``frame:
+    camera`` with the mount ``T_body_cam``), lie inside the scene, above the ground and outside
+    the buildings. Procedural scenes are laid out in memory (nothing is written); mesh scenes are
+    loaded. Other trajectory kinds pass. Raises :class:`InputError`."""
+    if not isinstance(scn.trajectory, FileTrajectory):
+        return
+    if isinstance(scn.scene, ProceduralScene):
+        seed = scn.scene.seed if scn.scene.seed is not None else scn.seed
+        lay = generate_layout(scn.scene, seed)
+        world = World(name="validate", kind="procedural", xml_path=Path("unused.xml"),
+                      surfaces=(), bounds_xy=lay.bounds_xy, digest="0" * 16,
+                      buildings=lay.buildings, streets=lay.streets)
+    else:
+        world = build_world(scn.scene, seed=scn.seed, cache_dir=scn.output.cache_path)
+    _file(scn.trajectory, world, T_body_cam)
+
+
 def make_trajectory(cfg: DriveTrajectory | WaypointTrajectory | FileTrajectory, world,
-                    rng: np.random.Generator) -> Trajectory:
+                    rng: np.random.Generator, *, T_body_cam: np.ndarray | None = None
+                    ) -> Trajectory:
     """Return the ground-truth :class:`Trajectory` of ``cfg`` in ``world``.
 
     ``rng`` drives the random route of ``kind: drive``; the other kinds are deterministic.
-    Raises InputError for a drive outside a procedural scene, a lane or turn that leaves the
-    road, and waypoints or file poses inside buildings.
+    ``T_body_cam`` is the camera mount a ``frame: camera`` file is carried to the body with
+    (required for those). Raises InputError for a drive outside a procedural scene, a
+    lane or turn that leaves the road, waypoints inside buildings, and file poses outside the
+    scene, under the ground or inside buildings.
     """
     if isinstance(cfg, DriveTrajectory):
         return _drive(cfg, world, rng)
     if isinstance(cfg, WaypointTrajectory):
         return _waypoints(cfg, world)
     if isinstance(cfg, FileTrajectory):
-        return _file(cfg, world)
+        return _file(cfg, world, T_body_cam)
     raise TypeError(f"unknown trajectory config {type(cfg).__name__}")

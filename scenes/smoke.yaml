@@ -29,6 +29,8 @@ radio:
     use: [toa, aoa]
     min_std_toa_s: 1.0e-10
     min_std_angle_rad: 0.0035
+positioning:                     # one LOS link an epoch on this street, which integrity
+  integrity: false               # monitoring never vouches for: plain least-squares fixes
 camera:                          # a few dozen frames at the default size
   width: 640
   height: 192

@@ -34,8 +34,9 @@ class CameraResult:
 
 
 def needs_frames(scn) -> bool:
-    """Return whether the scenario's VO reads camera frames (any method but ``file``)."""
-    return scn.vo is not None and scn.vo.method != "file"
+    """Return whether the scenario's VO reads camera frames (any method but ``file`` and
+    ``emulated``)."""
+    return scn.vo is not None and scn.vo.method not in ("file", "emulated")
 
 
 def camera_stage(ctx: RunContext) -> CameraResult | None:

@@ -20,8 +20,9 @@ from typing import Callable
 
 import numpy as np
 
+from ..camera.model import mount_transform
 from ..geometry import InputError, Trajectory
-from ..scenario import Scenario
+from ..scenario import CameraMount, Scenario
 from ..trajectory import make_trajectory
 from ..world import World, build_world
 
@@ -41,6 +42,12 @@ def scenario_input_error(field_name: str, exc: ValueError) -> InputError:
     """Return a library's input error (``vo``, ``fusion``: problem and fix) as the scenario's,
     naming the scenario key ``field_name`` the user has to change."""
     return InputError(field_name, getattr(exc, "problem", str(exc)), getattr(exc, "fix", None))
+
+
+def body_cam_of(scn: Scenario) -> np.ndarray:
+    """Return ``T_body_cam (4, 4)`` of the scenario's camera mount (the default one without a
+    camera): what camera-frame trajectory and VO files are carried to the body with."""
+    return mount_transform(scn.camera.mount if scn.camera is not None else CameraMount())
 
 
 def run_id(scn: Scenario) -> str:
@@ -126,7 +133,8 @@ def build_context(scn: Scenario, *, cache_dir: str | Path | None = None, progres
     world = build_world(scn.scene, seed=world_seed(scn), cache_dir=cache, log=log)
     timings["world_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"))
+    gt = make_trajectory(scn.trajectory, world, stage_rng(scn.seed, "trajectory"),
+                         T_body_cam=body_cam_of(scn))
     ue = gt.resample(scn.radio.rate_hz)
     timings["trajectory_s"] = time.perf_counter() - t0
     known_z = None if scn.positioning.solve_height else known_height(scn, world, gt)

@@ -18,9 +18,9 @@ from fusion import (FilterConfig, FilterResult, GateConfig, ProcessNoise, StateL
                     run_filter, wrap_angle)
 
 from ..geometry import InputError, Trajectory, pose_from_xyz_yaw
-from ..radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
+from ..radio.measurements import PositionFixes, RadioMeasurements
 from .context import RunContext, scenario_input_error
-from .fusion_inputs import FIX_ID, loose_measurements, tight_measurements
+from .fusion_inputs import FIX_ID, loose_measurements, radio_anchors, tight_measurements
 from .radio import RadioResult
 from .vo import VOStageResult
 
@@ -50,8 +50,10 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
                   ) -> tuple[float, np.ndarray, np.ndarray]:
     """Return the filter's start ``(t0_s, x0 (n,), P0 (n, n))`` for ``fusion.init``.
 
-    ``source: truth``: the true pose and velocity at the first ground-truth epoch plus an error
-    drawn from the stated P0 (an honest start); ``source: radio``: the first radio fix, heading
+    ``source: truth``: the true pose and velocity at the first ground-truth epoch, the start
+    VO-only is anchored at too (the same knowledge, so the two compare fairly), with P0 from
+    the stated stds; ``init.perturb`` adds an error drawn from P0 (an uncertain start);
+    ``source: radio``: the first radio fix, heading
     and speed from the first fix at least ``min_baseline_m`` away.
     """
     ini = cfg.init
@@ -72,7 +74,8 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
         x0[0:3] = g.pos_m[0]
         x0[3] = g.yaw_rad[0]
         x0[4:7] = (g.pos_m[1] - g.pos_m[0]) / 0.1
-        x0[:7] += rng.normal(0.0, sd[:7])       # an honest start: drawn from the stated P0
+        if ini.perturb:                         # an uncertain start: drawn from the stated P0
+            x0[:7] += rng.normal(0.0, sd[:7])
         x0[3] = wrap_angle(x0[3])
     else:
         idx = np.flatnonzero(fixes.valid)
@@ -150,25 +153,29 @@ def fusion_stage(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None
         layout = StateLayout(clock=cfg.mode == "tight" and "tdoa" in use)
         if cfg.mode == "tight":
             ms, ids = tight_measurements(meas, use, known_z=ctx.known_z,
-                                         height_std_m=cfg.height_aiding_std_m)
+                                         height_std_m=cfg.height_aiding_std_m,
+                                         nlos_prior=radio.nlos_prior)
         else:
             ms, ids = loose_measurements(fixes, known_z=ctx.known_z,
                                          height_std_m=cfg.height_aiding_std_m)
         t0, x0, P0 = initial_state(cfg, ctx.gt, fixes, ctx.known_z, layout, ctx.rng("fusion"))
-        clock_std_s = scn.radio.measurement.clock_offset_std_s
         filt = FilterConfig(
             layout=layout,
             # the schema mirrors fusion.ProcessNoise field by field (fusion may not import it)
             noise=ProcessNoise(**cfg.process_noise.model_dump()),
             gate=GateConfig(probability=cfg.gate_probability, huber=cfg.huber,
                             huber_k=cfg.huber_k, recover_after_s=cfg.recover_after_s),
-            clock_model="white" if clock_std_s > 0 else "random_walk",
-            clock_prior_std_m=max(5.0 * SPEED_OF_LIGHT * clock_std_s, 1.0), order="nis")
+            # TDoA assumes nothing about the UE clock: its offset is a new unknown at every
+            # epoch (a drifting or re-synchronising clock alike)
+            clock_model="white", order="nis")
         t_out = meas.t_s[meas.t_s >= t0 - 1e-9]
         try:
             res = run_filter(x0, P0, t0, vo=vo.increments if vo is not None else None,
                              measurements=ms, t_out=t_out, t_end_s=float(meas.t_s[-1]),
-                             config=filt)
+                             config=filt,
+                             # integrity-checked fixes are the recovery's evidence; without
+                             # integrity monitoring the filter's own snapshot fixes are
+                             anchors=radio_anchors(fixes) if scn.positioning.integrity else None)
         except ValueError as e:
             raise scenario_input_error("fusion", e) from None
     with ctx.timed("smoother_s"):

@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from fusion import AoA, AoD, Measurement, PositionFix, TDoA, ToA
+from fusion import Anchor, AoA, AoD, Measurement, PositionFix, TDoA, ToA
 
 from ..geometry import InputError
 from ..radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
@@ -63,14 +63,17 @@ def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int):
 
 
 def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
-                       known_z: float | None = None, height_std_m: float | None = None
+                       known_z: float | None = None, height_std_m: float | None = None,
+                       nlos_prior: np.ndarray | None = None
                        ) -> tuple[list[Measurement], np.ndarray]:
     """Return per-link measurements and their ``(epoch, bs)`` ids ``(M, 2)``.
 
     ``use`` picks observables: ``toa`` (range ``c toa``), ``tdoa`` (the same pseudorange with the
     clock-bias state), ``aoa`` (at the BS array), ``aod`` (at the UE, body frame). Links with
     non-finite values or stds are skipped. With ``known_z`` and ``height_std_m`` a height
-    measurement per epoch is added (id ``(epoch, -1)``).
+    measurement per epoch is added (id ``(epoch, -1)``). ``nlos_prior (E, B)``: each link's
+    prior NLOS probability from the receiver's observables (the radio stage's
+    ``fixes.fault_prob``), carried by its measurements for the filter's link test.
     """
     for u in use:
         if u not in ("toa", "tdoa", "aoa", "aod"):
@@ -85,7 +88,9 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
                     _angle_model(u, meas, e, b)
                 if got is None:
                     continue
-                out.append(Measurement(t, got[0], got[1], id=len(out)))
+                p = None if nlos_prior is None or not np.isfinite(nlos_prior[e, b]) \
+                    else float(nlos_prior[e, b])
+                out.append(Measurement(t, got[0], got[1], id=len(out), nlos_prior=p))
                 ids.append((e, b))
         if known_z is not None and height_std_m is not None:
             out.append(_height(t, known_z, height_std_m, len(out)))
@@ -114,3 +119,19 @@ def loose_measurements(fixes: PositionFixes, *, known_z: float | None = None,
             out.append(_height(t, known_z, height_std_m, len(out)))
             ids.append((e, HEIGHT_ID))
     return out, np.array(ids, dtype=int).reshape(-1, 2)
+
+
+def radio_anchors(fixes: PositionFixes) -> list[Anchor]:
+    """Return the radio-only fixes the receiver vouches for (``fixes.valid``: passed the RAIM
+    test with a protection level at the configured integrity risk) as the filter's
+    :class:`fusion.Anchor` stream: they tell the filter when its state is wrong (false lock on
+    NLOS links, drift: farther from the fix than its HPL) and where to re-initialise. Their
+    covariance is the fault-free one, their ``hpl_m`` the horizontal protection level."""
+    out = []
+    for e in np.flatnonzero(fixes.valid):
+        C = np.asarray(fixes.cov_m2[e], float)
+        if np.isfinite(C).all() and np.isfinite(fixes.pos_m[e]).all():
+            hpl = (float(fixes.hpl_m[e]) if fixes.hpl_m is not None and np.isfinite(fixes.hpl_m[e])
+                   else None)
+            out.append(Anchor(float(fixes.t_s[e]), np.asarray(fixes.pos_m[e], float), C, hpl))
+    return out

@@ -15,7 +15,8 @@ from ..geometry import Trajectory, pose_from_xyz_yaw
 from ..radio.crlb import angle_cov, peb_m
 from ..radio.locate import locate
 from ..radio.measure import make_measurement_model
-from ..radio.measurements import PositionFixes, RadioMeasurements
+from ..radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
+from ..radio.nlos import fault_probability
 from ..radio.trace import PathTable, resolve_materials, trace
 from ..world import World, check_base_stations
 from .context import RunContext
@@ -31,7 +32,9 @@ class RadioResult:
     ``table``: the traced paths; ``trace_stats``: ``{key, cache_hit, solver_calls, trace_s}``;
     ``meas``: the measurements; ``fixes``: the radio-only fixes; ``peb_m (E,)`` [m]: the position
     error bound of each epoch's links (NaN without enough links); ``estimate``: the fixes as
-    poses (:func:`radio_trajectory`); ``use``: the observables positioning and PEB used.
+    poses (:func:`radio_trajectory`); ``use``: the observables positioning and PEB used;
+    ``alert_limit_m``: the horizontal alert limit the fixes' HPLs are scored against;
+    ``nlos_prior``: each link's prior NLOS probability.
     """
 
     table: PathTable
@@ -41,6 +44,10 @@ class RadioResult:
     peb_m: np.ndarray
     estimate: Trajectory
     use: tuple[str, ...]
+    alert_limit_m: float | None = None
+    nlos_prior: np.ndarray | None = None
+    """``(E, B)`` each link's prior NLOS probability from the receiver's observables
+    (:func:`link_fault_prob`; never the ray tracer's label), for the fusion's link test."""
 
 
 def radio_trajectory(t_s: np.ndarray, pos_m: np.ndarray, valid: np.ndarray) -> Trajectory:
@@ -74,6 +81,26 @@ def radio_materials(world: World, radio) -> dict:
     return resolve_materials(world.radio_materials(), radio.frequency_hz, radio.materials)
 
 
+def link_fault_prob(meas: RadioMeasurements, use: tuple[str, ...], pos_cfg,
+                    known_z: float | None) -> np.ndarray:
+    """Return the prior NLOS (fault) probability ``(E, B)`` of every link from what the receiver
+    observes (:func:`isac_sim.radio.nlos.fault_probability`), at the link ranges it measures:
+    the synchronised ToA ranges, or with a clock bias (``tdoa``) the distances from an
+    all-link fix (without exclusion or integrity). Never reads ``meas.los`` or ``bias_m``."""
+    if "toa" in use and "tdoa" not in use:
+        ue, rng_m = None, SPEED_OF_LIGHT * meas.toa_s
+    else:
+        pre = locate(meas, use=use, solve_height=pos_cfg.solve_height, known_z=known_z,
+                     robust=False, max_iterations=pos_cfg.max_iterations)
+        ue, rng_m = pre.pos_m, None
+    # the UE height turns a measured range into a horizontal distance; unknown (solved), the
+    # same start as the solver's: 10 m below the lowest mast
+    z = known_z if known_z is not None else float(np.min(meas.bs_pos_m[:, 2])) - 10.0
+    return fault_probability(meas, ue, range_m=rng_m, ue_z_m=z,
+                             min_fault_prob=pos_cfg.min_fault_prob,
+                             use_excess_loss=pos_cfg.nlos_excess_loss)
+
+
 def radio_stage(ctx: RunContext) -> RadioResult:
     """Return the radio stage of the run ``ctx`` (timings ``trace_s`` and ``radio_s``)."""
     scn = ctx.scenario
@@ -89,13 +116,22 @@ def radio_stage(ctx: RunContext) -> RadioResult:
     with ctx.timed("radio_s"):
         meas = model(table, ctx.rng("radio"))
         use = tuple(u for u in radio.measurement.use if u in POSITIONING_OBSERVABLES)
+        # the receiver's NLOS identification: the fusion's link test uses it always, the
+        # radio-only positioning when it monitors integrity
+        fault = link_fault_prob(meas, use, pos_cfg, ctx.known_z)
         fixes = locate(meas, use=use, solve_height=pos_cfg.solve_height, known_z=ctx.known_z,
-                       robust=pos_cfg.robust, gate_chi2=pos_cfg.gate_chi2,
-                       max_iterations=pos_cfg.max_iterations)
+                       robust=pos_cfg.robust, max_iterations=pos_cfg.max_iterations,
+                       fault_prob=fault if pos_cfg.integrity else None,
+                       integrity_risk=pos_cfg.integrity_risk,
+                       false_alarm_probability=(pos_cfg.false_alarm_probability
+                                                if pos_cfg.gate_chi2 is None
+                                                else 1.0 - pos_cfg.gate_chi2),
+                       max_faults=pos_cfg.max_faults)
         aoa_cov = angle_cov(meas.std_aoa_theta_rad, meas.std_aoa_phi_rad, meas.corr_aoa)
         peb = peb_m(ctx.ue.pos_m, meas.bs_pos_m, meas.bs_rot, meas.std_toa_s, aoa_cov,
                     meas.valid, use=use, solve_height=pos_cfg.solve_height,
                     clock_bias="tdoa" in use)
     est = radio_trajectory(fixes.t_s, fixes.pos_m, fixes.valid)
     return RadioResult(table=table, trace_stats=tstats, meas=meas, fixes=fixes, peb_m=peb,
-                       estimate=est, use=use)
+                       estimate=est, use=use, alert_limit_m=pos_cfg.alert_limit_m,
+                       nlos_prior=fault)

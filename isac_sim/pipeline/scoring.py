@@ -5,7 +5,9 @@
 report plots (position errors of each estimate, the fused position NEES). Ground truth, LOS
 labels and true biases are read here and only here, and only to score.
 
-Blocks: ``radio`` (+ ``crlb_rmse_m``, ``los_share``); ``vo`` (metric scale, as estimated,
+Blocks: ``radio`` (+ ``crlb_rmse_m``, ``los_share`` and the integrity scores of
+:func:`radio_integrity_scores`: ``mi_rate``, ``hpl_p50_m``, ``availability_al``,
+``availability_2los``, ``los_only_p90_m``, ``los_only_peb_p90_m``); ``vo`` (metric scale, as estimated,
 anchored at the true pose of the first frame, + the step covariance's NEES); ``vo_sim3`` (after a
 Sim(3) alignment, the usual monocular VO score); ``fused`` (+ NEES/NIS consistency, the gate's
 NLOS-rejection scores, resets, final scale); ``smoothed`` (RTS); ``gating``: precision/recall of
@@ -78,7 +80,9 @@ class EpochConditions:
 class LinkCounts:
     """Counts over the (epoch, base station) links: ``total``, ``detected``, ``los`` (detected
     and LOS), ``nlos`` (detected, NLOS), ``nlos_rejected`` / ``los_rejected`` by the
-    radio-only positioning's robust solver."""
+    radio-only positioning's fault exclusion; ``fault_prob_los_mean`` /
+    ``fault_prob_nlos_mean`` the mean NLOS prior the receiver gave LOS / NLOS links (how well
+    its identification separates them; None without integrity monitoring)."""
 
     total: int
     detected: int
@@ -86,15 +90,23 @@ class LinkCounts:
     nlos: int
     nlos_rejected: int
     los_rejected: int
+    fault_prob_los_mean: float | None = None
+    fault_prob_nlos_mean: float | None = None
 
     @classmethod
     def of(cls, meas: RadioMeasurements, fixes: PositionFixes) -> "LinkCounts":
         v = meas.valid
         nlos = v & ~meas.los
         rej = fixes.rejected
+        fp = getattr(fixes, "fault_prob", None)
+
+        def mean(mask):
+            return float(np.nanmean(fp[mask])) if fp is not None and mask.any() else None
+
         return cls(total=int(v.size), detected=int(v.sum()), los=int((v & meas.los).sum()),
                    nlos=int(nlos.sum()), nlos_rejected=int(rej[nlos].sum()),
-                   los_rejected=int(rej[v & meas.los].sum()))
+                   los_rejected=int(rej[v & meas.los].sum()),
+                   fault_prob_los_mean=mean(v & meas.los), fault_prob_nlos_mean=mean(nlos))
 
 
 def gate_scores(log: pd.DataFrame) -> dict:
@@ -120,39 +132,81 @@ def _true_states(gt: Trajectory, res: FilterResult, t: np.ndarray) -> tuple[np.n
 
 #: The NEES the run reports: name and the state indices it covers (position; position + yaw).
 NEES_STATES = (("nees_pos", [0, 1, 2]), ("nees_pos_yaw", [0, 1, 2, 3]))
+#: The same where road-height aiding pins the height (``positioning.solve_height: false``): the
+#: horizontal position (2 dof) and horizontal position + yaw (3 dof). The aiding is a height
+#: *measurement* of std ``fusion.height_aiding_std_m`` but the known road height is (near) the
+#: truth, so the height error sits far below its variance and a 3-dof NEES would be expected
+#: below 3 by an amount the filter cannot know; the height is then scored as given, not estimated.
+NEES_STATES_HEIGHT_PINNED = (("nees_pos", [0, 1]), ("nees_pos_yaw", [0, 1, 3]))
 
 
-def nees_series(gt: Trajectory, res: FilterResult, t: np.ndarray) -> dict[str, np.ndarray]:
+def is_height_pinned(res: FilterResult) -> bool:
+    """Whether road-height aiding pinned the filter's height: some height update (gate record
+    with source ``"height"``) was accepted."""
+    return any(r.source == "height" and r.accepted for r in res.gates)
+
+
+def _nees_states(res: FilterResult, pinned: bool | None):
+    return NEES_STATES_HEIGHT_PINNED if (is_height_pinned(res) if pinned is None else pinned) \
+        else NEES_STATES
+
+
+def nees_series(gt: Trajectory, res: FilterResult, t: np.ndarray, *,
+                height_pinned: bool | None = None) -> dict[str, np.ndarray]:
     """Return the filter's NEES at times ``t`` [s] against ground truth, one ``(len(t),)``
-    array per :data:`NEES_STATES` entry."""
+    array per :data:`NEES_STATES` entry, or per :data:`NEES_STATES_HEIGHT_PINNED` entry where
+    the height was pinned (``height_pinned``; None: :func:`is_height_pinned` of ``res``)."""
     i, xt = _true_states(gt, res, t)
-    return {name: nees(xt, res.x[i], res.P[i], idx=idx) for name, idx in NEES_STATES}
+    return {name: nees(xt, res.x[i], res.P[i], idx=idx)
+            for name, idx in _nees_states(res, height_pinned)}
 
 
 def consistency(gt: Trajectory, res: FilterResult, *, times=None,
-                series: dict[str, np.ndarray] | None = None) -> dict:
-    """Return NEES of position (3 dof) and position+yaw (4 dof), and NIS of the radio updates
-    accepted inside the gate (height aiding left out: the road height is exact here), as
-    :func:`fusion.consistency_summary` dicts (mean vs expected, share inside the per-sample
-    95 % chi-square interval). ``series``: :func:`nees_series` at ``times`` when already
-    computed."""
+                series: dict[str, np.ndarray] | None = None,
+                height_pinned: bool | None = None) -> dict:
+    """Return NEES of position and position+yaw, and NIS of the radio updates accepted inside
+    the gate (height aiding left out: the road height is exact here), as
+    :func:`fusion.consistency_summary` dicts.
+
+    - NEES: 3 and 4 dof, or 2 and 3 (horizontal only, :data:`NEES_STATES_HEIGHT_PINNED`) where
+      road-height aiding pinned the height (``height_pinned``; None: from the gate log); each
+      dict adds ``states`` (the state indices). ``mean_lo``/``mean_hi``: batch-means 95 %
+      confidence interval of the true mean (NEES along a run is autocorrelated);
+    - NIS: the gate truncates it, so its expected mean and per-sample interval are those of
+      chi-square truncated at each record's threshold (``d F_{d+2}(g) / F_d(g)``).
+
+    ``series``: :func:`nees_series` at ``times`` when already computed (with the same
+    ``height_pinned``)."""
+    states = _nees_states(res, height_pinned)
     if series is None:
-        series = nees_series(gt, res, res.t_s if times is None else times)
+        series = nees_series(gt, res, res.t_s if times is None else times,
+                             height_pinned=states is NEES_STATES_HEIGHT_PINNED)
     out = {}
-    for name, idx in NEES_STATES:
-        out[name] = consistency_summary(series[name], len(idx))
+    for name, idx in states:
+        out[name] = dict(consistency_summary(series[name], len(idx)), states=list(idx))
     g = [r for r in res.gates if r.accepted and r.nis <= r.threshold and r.kind != "vo"
          and r.source != "height"]
-    out["nis"] = consistency_summary(np.array([r.nis for r in g]), np.array([r.dof for r in g]))
+    out["nis"] = consistency_summary(np.array([r.nis for r in g]), np.array([r.dof for r in g]),
+                                     thresholds=np.array([r.threshold for r in g], float))
     return out
 
 
 def _flat_consistency(c: dict) -> dict:
+    """The ``metrics.json`` keys of :func:`consistency`: per figure ``_mean``, ``_expected``,
+    ``_inside95`` (share inside the per-sample 95 % interval), ``_mean_lo``/``_mean_hi`` (95 %
+    batch-means interval of the mean); for the NEES also ``_dof`` and ``_states`` (``"xy"``
+    where the height was pinned, ``"xyz"``, with ``"yaw"`` for ``nees_pos_yaw``)."""
     out = {}
     for name, s in c.items():
         out[f"{name}_mean"] = s["mean"]
         out[f"{name}_expected"] = s["expected"]
         out[f"{name}_inside95"] = s["inside_share"]
+        out[f"{name}_mean_lo"] = s["mean_lo"]
+        out[f"{name}_mean_hi"] = s["mean_hi"]
+        if "states" in s:
+            out[f"{name}_dof"] = len(s["states"])
+            out[f"{name}_states"] = "".join({0: "x", 1: "y", 2: "z", 3: "+yaw"}[i]
+                                            for i in s["states"])
     return out
 
 
@@ -174,14 +228,14 @@ def vo_step_nees(gt: Trajectory, inc: VOIncrements) -> dict:
 def condition_breakdown(meas: RadioMeasurements, epochs: EpochConditions,
                         estimates: dict[str, Trajectory], errors: dict[str, np.ndarray]) -> dict:
     """Return, per radio condition of the epochs, each estimator's p50/p90 error and the epochs'
-    share: ``los`` (at least one LOS link), ``nlos_only`` (links, none LOS), ``no_link``; and
+    share: ``all`` (every radio epoch), ``los`` (at least one LOS link), ``nlos_only`` (links, none LOS), ``no_link``; and
     ``radio_fix`` (the epochs where radio-only has a fix: the epochs its own p90 is over).
 
     Every estimate is taken at the radio epochs (nearest of its own epochs; VO runs at the
     camera's), so all are scored on the same epochs. Explains a p90: where the errors are.
     """
-    cond = {"los": epochs.los, "nlos_only": epochs.nlos_only, "no_link": epochs.no_link,
-            "radio_fix": epochs.radio_fix}
+    cond = {"all": np.ones_like(epochs.los), "los": epochs.los, "nlos_only": epochs.nlos_only,
+            "no_link": epochs.no_link, "radio_fix": epochs.radio_fix}
     at_epochs = {}
     for name, est in estimates.items():
         i = np.clip(np.searchsorted(est.t_s, meas.t_s - 1e-9), 0, len(est.t_s) - 1)
@@ -197,12 +251,54 @@ def condition_breakdown(meas: RadioMeasurements, epochs: EpochConditions,
     return out
 
 
+def radio_integrity_scores(gt: Trajectory, meas: RadioMeasurements, fixes: PositionFixes,
+                           peb_m: np.ndarray, alert_limit_m: float | None) -> dict:
+    """Return the integrity and condition scores of radio-only fixes against ground truth.
+
+    ``mi_rate``: share of fixes (``valid``) whose horizontal error exceeds their HPL
+    (misleading information); ``hpl_p50_m``: median HPL of the fixes; ``availability_al``:
+    share of epochs with a fix whose HPL is below ``alert_limit_m``; ``availability_2los``:
+    share of fix epochs among the epochs with two or more detected LOS links;
+    ``los_only_p90_m`` / ``los_only_peb_p90_m``: p90 of the horizontal error of the fixes and
+    of the PEB at the epochs where every detected link is LOS (the estimator's efficiency
+    where NLOS is not in the way); ``los_only_epochs``, ``epochs_2los``: how many such
+    epochs there are. None where undefined (no fix, no HPL, no such epoch).
+    """
+    v = np.asarray(meas.valid, bool)
+    los = v & np.asarray(meas.los, bool)
+    fix = np.asarray(fixes.valid, bool)
+    truth = gt.interpolate(np.asarray(fixes.t_s, float)).pos_m
+    he = np.linalg.norm(fixes.pos_m[:, :2] - truth[:, :2], axis=1)
+    hpl = fixes.hpl_m if getattr(fixes, "hpl_m", None) is not None else np.full(len(fix), np.nan)
+    has_pl = fix & np.isfinite(hpl)
+    two = los.sum(1) >= 2
+    all_los = v.any(1) & ~(v & ~los).any(1)
+    lo_fix = all_los & fix & np.isfinite(he)
+    lo_peb = all_los & np.isfinite(peb_m)
+
+    def p90(x):
+        return float(np.percentile(x, 90)) if x.size else None
+
+    out = dict(
+        mi_rate=float(np.mean(he[has_pl] > hpl[has_pl])) if has_pl.any() else None,
+        hpl_p50_m=float(np.median(hpl[has_pl])) if has_pl.any() else None,
+        availability_al=(float(np.mean(has_pl & (hpl < alert_limit_m)))
+                         if alert_limit_m is not None and len(fix) else None),
+        alert_limit_m=alert_limit_m,
+        availability_2los=float(fix[two].mean()) if two.any() else None,
+        epochs_2los=int(two.sum()),
+        los_only_p90_m=p90(he[lo_fix]), los_only_peb_p90_m=p90(peb_m[lo_peb]),
+        los_only_epochs=int(all_los.sum()))
+    return out
+
+
 def _radio_block(gt: Trajectory, radio: RadioResult) -> dict:
     m = compare(gt, radio.estimate)
     peb, fixes, meas = radio.peb_m, radio.fixes, radio.meas
     ok = fixes.valid & np.isfinite(peb)
     m["crlb_rmse_m"] = float(np.sqrt(np.mean(peb[ok] ** 2))) if ok.any() else None
     m["los_share"] = float(meas.los[meas.valid].mean()) if meas.valid.any() else None
+    m.update(radio_integrity_scores(gt, meas, fixes, peb, getattr(radio, "alert_limit_m", None)))
     return m
 
 

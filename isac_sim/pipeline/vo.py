@@ -1,6 +1,7 @@
 """The VO stage: body-frame motion increments for the filter and the VO-only trajectory.
 
-``vo.method: file`` reads the user's KITTI/TUM trajectory file; any other method runs
+``vo.method: file`` reads the user's KITTI/TUM trajectory file; ``emulated`` draws steps
+around the true motion from a stated error model (:mod:`vo.emulate`); any other method runs
 ``vo.estimate`` on the camera stage's frames (the raw result cached under ``vo/<key>``);
 camera-frame steps become body-frame increments through the camera mount ``T_body_cam``. The
 steps' covariance is the method's (``vo.cov_model: method``) or a fixed one (``fixed``), times
@@ -9,6 +10,7 @@ steps' covariance is the method's (``vo.cov_model: method``) or a fixed one (``f
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
@@ -21,6 +23,7 @@ import vo as vo_lib
 from fusion import VOIncrements, camera_to_body, overlap, poses_to_increments, read_vo_file
 from fusion.vofile import detect_format
 from vo.api import VOResult, estimate
+from vo.emulate import EmulatedVOErrors, emulate_steps
 from vo.learned import resolve_checkpoint
 
 from .. import cache
@@ -130,6 +133,25 @@ def _file_increments(ctx: RunContext, T_body_cam: np.ndarray, info: dict) -> VOI
     return inc
 
 
+def _emulated_increments(ctx: RunContext, info: dict) -> VOIncrements:
+    """VO steps from the error emulator (:mod:`vo.emulate`) at the VO rate over the ground
+    truth's span; the declared covariance times ``vo.cov_scale``."""
+    scn, v = ctx.scenario, ctx.scenario.vo
+    e = v.emulate
+    rate = e.rate_hz or (scn.camera.rate_hz if scn.camera is not None else 10.0)
+    gt = ctx.gt
+    t = np.arange(float(gt.t_s[0]), float(gt.t_s[-1]) + 1e-9, 1.0 / rate)
+    if len(t) < 2:
+        raise InputError("vo.emulate.rate_hz", f"{rate:g} Hz gives fewer than two VO frames "
+                         f"over the {gt.t_s[-1] - gt.t_s[0]:.1f} s trajectory",
+                         "raise the rate or lengthen the trajectory")
+    errors = EmulatedVOErrors(**{k: getattr(e, k) for k in EmulatedVOErrors.__dataclass_fields__})
+    T_rel, cov, valid = emulate_steps(gt.interpolate(t).T_world_body, errors, ctx.rng("vo"))
+    info.update(covariance=f"emulated x {v.cov_scale:g}", failed_steps=int((~valid).sum()),
+                emulate=dataclasses.asdict(errors), rate_hz=rate)
+    return VOIncrements(t, T_rel, cov * v.cov_scale, valid)
+
+
 def _load_images(folder: Path, sub: str) -> np.ndarray:
     import cv2  # deferred: OpenCV
 
@@ -237,6 +259,8 @@ def vo_stage(ctx: RunContext, cam: CameraResult | None) -> VOStageResult | None:
         info: dict = {"method": v.method}
         if v.method == "file":
             inc = _file_increments(ctx, T_body_cam, info)
+        elif v.method == "emulated":
+            inc = _emulated_increments(ctx, info)
         else:
             inc = _camera_increments(ctx, cam, info)
         T0 = ctx.gt.interpolate(np.array([inc.t_s[0]])).T_world_body[0]

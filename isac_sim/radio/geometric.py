@@ -11,6 +11,12 @@ Link budget (:mod:`isac_sim.radio.link_budget`): delay estimation sees the post-
 element separately (the CRLB sums over them) with the UE's beamforming gain, per element
 ``SNR · N · M_ue``; at the UE the roles swap.
 
+Multipath observables for NLOS identification (:mod:`isac_sim.radio.nlos`): from every
+detected path of a link (not only the first) with estimated powers ``|sqrt(SNR) + w|^2``,
+``w ~ CN(0, 1)``: first-to-strongest power, K-factor, delay and angle spreads; and the
+free-space LOS reference SNR at 1 m along the measured angles (``los_snr_ref_db``), which
+gives the receiver the first path's excess loss at its measured range.
+
 Registered as ``geometric``: ``GeometricModel(radio)(table, rng)``.
 """
 
@@ -18,12 +24,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from .clock import ue_clock_offsets
 from .crlb import angle_std_corr, toa_std_s, upa_angle_cov
 from .link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, \
     with_angle_floor
 from .measurement_model import MeasurementModel, register_measurement_model
 from .measurements import SPEED_OF_LIGHT, RadioMeasurements
 from .models import unit_vector
+from .nlos import element_gain_dbi, estimated_powers, multipath_features
 from .trace import PathTable
 
 
@@ -61,7 +69,9 @@ class GeometricModel(MeasurementModel):
         """Return noisy first-path measurements for every (epoch, base station) link.
 
         Draws from ``rng`` in a fixed order: clock offsets ``(E,)`` (when
-        ``clock_offset_std_s > 0``), ToA ``(E, B)``, AoA ``(E, B, 2)``, AoD ``(E, B, 2)``.
+        ``clock_offset_std_s > 0``), ToA ``(E, B)``, AoA ``(E, B, 2)``, AoD ``(E, B, 2)``,
+        then the power-estimation noise of the detected paths ``(n, 2)`` (last, so the
+        earlier draws do not depend on it).
         """
         radio, lb = self.radio, self.budget
         m = radio.measurement
@@ -102,8 +112,7 @@ class GeometricModel(MeasurementModel):
         cov_ue = with_angle_floor(cov_ue, m.min_std_angle_rad)
 
         # draws: one stream, fixed order (clock, toa, aoa, aod) so a seed fixes every number
-        clock = (rng.normal(0.0, m.clock_offset_std_s, E) if m.clock_offset_std_s > 0
-                 else np.zeros(E))
+        clock = ue_clock_offsets(table.t_s, m, rng)
         toa = tau + clock[:, None] + rng.standard_normal((E, B)) * np.where(valid, std_toa, 0.0)
         aoa_t, aoa_p = _draw_angles(rng, th_bs, ph_bs, cov_bs)
         aod_t, aod_p = _draw_angles(rng, th_ue, ph_ue, cov_ue)
@@ -115,6 +124,17 @@ class GeometricModel(MeasurementModel):
         def mask(x):
             return np.where(valid, x, np.nan)
 
+        # multipath observables of the detected paths (estimated powers), NLOS identification
+        det = snr_post_db >= m.detection_snr_db
+        rows = df[det]
+        p_hat = estimated_powers(10 ** (snr_post_db[det] / 10), rng)
+        feats = multipath_features(rows["epoch"].to_numpy(), rows["bs"].to_numpy(),
+                                   rows["tau_s"].to_numpy(), p_hat,
+                                   unit_vector(rows["theta_t"].to_numpy(),
+                                               rows["phi_t"].to_numpy()),
+                                   (E, B), 10 ** (m.detection_snr_db / 10))
+        los_ref = los_snr_ref_db(radio, lb, mask(aoa_t), mask(aoa_p), mask(aod_t), mask(aod_p))
+
         return RadioMeasurements(
             t_s=table.t_s, bs_names=tuple(table.bs_names), bs_pos_m=table.bs_pos_m,
             bs_rot=table.bs_rot, valid=valid, toa_s=mask(toa),
@@ -123,4 +143,26 @@ class GeometricModel(MeasurementModel):
             std_toa_s=mask(std_toa), std_aoa_theta_rad=mask(s_at), std_aoa_phi_rad=mask(s_ap),
             corr_aoa=mask(c_a), std_aod_theta_rad=mask(s_dt), std_aod_phi_rad=mask(s_dp),
             corr_aod=mask(c_d), snr_db=mask(snr_db), los=los & valid, clock_offset_s=clock,
-            bias_m=mask(SPEED_OF_LIGHT * tau - dist))
+            bias_m=mask(SPEED_OF_LIGHT * tau - dist),
+            k_factor_db=feats["k_factor_db"],
+            first_to_strongest_db=feats["first_to_strongest_db"],
+            delay_spread_s=feats["delay_spread_s"], angle_spread_rad=feats["angle_spread_rad"],
+            los_snr_ref_db=mask(los_ref), carrier_hz=float(radio.frequency_hz))
+
+
+def los_snr_ref_db(radio, lb: LinkBudget, aoa_theta, aoa_phi, aod_theta, aod_phi) -> np.ndarray:
+    """Return ``(E, B)`` the post-processing SNR [dB] a free-space LOS path would have at 1 m
+    along the measured angles: ``P_tx - N0 + 10 log10(N M_ue M_bs) + G_bs(AoA) + G_ue(AoD)
+    - 20 log10(4 pi f / c)``, ``G`` the element gains [dBi] of the configured patterns (what
+    the receiver knows of its link budget). A UE without an AoD estimate (one antenna) uses
+    its pattern's gain at the horizon when it is not isotropic."""
+    E, B = aoa_theta.shape
+    g_bs = np.stack([element_gain_dbi(bs.array.pattern, aoa_theta[:, b], aoa_phi[:, b])
+                     for b, bs in enumerate(radio.base_stations)], axis=1)
+    pat = radio.ue_array.pattern
+    th = np.where(np.isfinite(aod_theta), aod_theta, np.pi / 2)
+    ph = np.where(np.isfinite(aod_phi), aod_phi, 0.0)
+    g_ue = element_gain_dbi(pat, th, ph)
+    fspl_1m = 20 * np.log10(4 * np.pi * radio.frequency_hz / SPEED_OF_LIGHT)
+    proc = 10 * np.log10(lb.num_subcarriers * lb.ue_elements * lb.bs_elements)[None, :]
+    return lb.tx_power_dbm - lb.noise_dbm + proc + g_bs + g_ue - fspl_1m

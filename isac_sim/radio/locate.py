@@ -27,9 +27,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.stats import chi2 as chi2_dist
 
-from . import models
+from . import integrity, models
 from .crlb import angle_cov, angle_information, psd_inverse
 from .measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
 
@@ -304,7 +303,9 @@ def _solve(pb: _Problem, active: np.ndarray, max_iterations: int
 
 def locate(meas: RadioMeasurements, *, use: Sequence[str] = ("toa", "aoa"),
            solve_height: bool = False, known_z: float | np.ndarray | None = None,
-           robust: bool = True, gate_chi2: float = 0.99, max_iterations: int = 20
+           robust: bool = True, gate_chi2: float = 0.99, max_iterations: int = 20,
+           fault_prob: np.ndarray | None = None, integrity_risk: float = 1e-3,
+           false_alarm_probability: float | None = None, max_faults: int | None = None
            ) -> PositionFixes:
     """Return radio-only position fixes for every epoch of ``meas`` (``E`` epochs, ``B`` BS).
 
@@ -314,75 +315,128 @@ def locate(meas: RadioMeasurements, *, use: Sequence[str] = ("toa", "aoa"),
     which is then required. With ``solve_height=True`` a given ``known_z`` is only the
     starting height where the closed forms leave it open (ranges alone); without it the
     start is 10 m below the lowest mast.
-    ``robust``: where ``dof > 0`` and ``chi2`` exceeds the ``gate_chi2`` quantile of the
-    chi-square distribution with ``dof`` degrees of freedom, every leave-one-BS-out subset
-    with ``dof >= 1`` (so that it can be checked) is solved; the one most consistent with its
-    own noise (smallest chi-square CDF, i.e. smallest chi2 when the dofs agree) replaces the
-    full solution if it passes the gate, and its left-out BS is marked in ``rejected``. Epochs
-    whose full solve failed but have ``dof > 0`` are retried the same way.
+    ``robust``: RAIM fault detection and exclusion (:func:`isac_sim.radio.integrity.
+    select_subsets`): the all-in-view solution is tested with the chi-square test at the
+    false-alarm probability ``false_alarm_probability`` (default ``1 - gate_chi2``); when it
+    fails, the largest link subset (1, 2, ... links removed, up to ``max_faults``) that can be
+    checked (``dof >= 1``) and passes its own test replaces it, ties broken by the removed
+    links' fault priors and the chi-square p-value; its removed links are ``rejected``. With
+    no such subset the all-in-view solution is kept and ``alarm`` is set.
+    ``fault_prob (E, B)``: prior fault (NLOS) probability of each link
+    (:func:`isac_sim.radio.nlos.fault_probability`). Given, integrity is monitored: protection
+    levels ``hpl_m`` / ``vpl_m`` at ``integrity_risk`` by solution separation over the fault
+    modes of the selected links (:func:`isac_sim.radio.integrity.protection_levels`), and
+    ``valid`` only where the receiver can vouch for the fix: no alarm, and the prior of the
+    fault modes it cannot monitor (every link faulty, a single link, ...) below the risk. A
+    fix it cannot vouch for keeps its solution in ``pos_m`` / ``cov_m2`` with ``solved``
+    True (e.g. a single-link ToA+AoA fix with its fault-free covariance). Without
+    ``fault_prob`` every solution is ``valid`` and the protection levels are NaN.
     ``max_iterations``: Levenberg-Marquardt iterations.
 
-    Epochs with too few (or degenerate) measurements get ``valid=False`` and NaN; without
-    angles, ranges count as enough only with one link more than unknowns (otherwise the fix
-    may be either of two mirror points). The covariance is ``(H^T W H)^-1`` at the solution,
-    position block, embedded in 3 x 3 with a zero row and column for a known z; the clock
-    bias is marginalised in it. ``chi2`` is ``r^T W r`` at the solution and ``dof`` the
+    Epochs with too few (or degenerate) measurements get ``solved=valid=False`` and NaN;
+    without angles, ranges count as enough only with one link more than unknowns (otherwise
+    the fix may be either of two mirror points). The covariance is ``(H^T W H)^-1`` at the
+    solution, position block, embedded in 3 x 3 with a zero row and column for a known z; the
+    clock bias is marginalised in it. ``chi2`` is ``r^T W r`` at the solution and ``dof`` the
     number of scalar measurements minus unknowns.
+
+    Every link subset is solved for all epochs at once: the loops run over subsets, never
+    over epochs.
     """
     pb = _build(meas, use, solve_height, known_z)
     E, B = meas.valid.shape
-    active = pb.rank > 0
-    X, chi2, cov, ok, dof = _solve(pb, active, max_iterations)
-    rejected = np.zeros((E, B), dtype=bool)
-
+    kp = pb.kp
+    active0 = pb.rank > 0
+    p_fa = (1.0 - gate_chi2) if false_alarm_probability is None else false_alarm_probability
+    monitor = fault_prob is not None
+    sets = integrity.removal_sets(B, max_faults) if (robust or monitor) else [()]
+    set_codes, lut = integrity.codes(sets, B)
+    M = len(sets)
+    act_code = integrity.bits(active0)
+    X = np.full((M, E, pb.k), np.nan)
+    P = np.full((M, E, pb.k, pb.k), np.nan)
+    c2 = np.full((M, E), np.nan)
+    dofs = np.full((M, E), -1)
+    oks = np.zeros((M, E), bool)
+    nl = np.zeros((M, E), int)
+    X[0], c2[0], P[0], oks[0], dofs[0] = _solve(pb, active0, max_iterations)
+    nl[0] = active0.sum(1)
+    if robust and not monitor:          # only the epochs that fail the test need subsets
+        need = ~(oks[0] & ((dofs[0] < 1) | (c2[0] <= integrity.chi2_gate(dofs[0], p_fa))))
+    else:
+        need = np.ones(E, bool)
+    for m in range(1, M):
+        # a hypothesis of an epoch removes only links it has, and keeps at least one
+        idx = np.flatnonzero(need & ((act_code & set_codes[m]) == set_codes[m])
+                             & ((act_code & ~set_codes[m]) != 0))
+        if idx.size == 0:
+            continue
+        act = active0[idx].copy()
+        act[:, list(sets[m])] = False
+        X[m, idx], c2[m, idx], P[m, idx], oks[m, idx], dofs[m, idx] = _solve(
+            pb.take(idx), act, max_iterations)
+        nl[m, idx] = act.sum(1)
+    removed = np.array([[b in s for b in range(B)] for s in sets])          # (M, B)
+    p = (np.where(active0, np.nan_to_num(np.asarray(fault_prob, float), nan=0.5), 0.0)
+         if monitor else np.full((E, B), 0.5))
+    lp = np.stack([integrity.mode_log_prior(p, active0, removed[m][None] & active0)
+                   for m in range(M)])
     if robust:
-        with np.errstate(invalid="ignore"):
-            gate = chi2_dist.ppf(gate_chi2, np.maximum(dof, 1))
-        # Also retry epochs whose full solve failed although redundant: a gross outlier can
-        # send the iterations astray from the closed-form start.
-        idx = np.flatnonzero((dof > 0) & (~ok | (chi2 > gate)))
-        if idx.size:
-            sub = pb.take(idx)
-            act0 = active[idx]
-            best = np.full(idx.size, np.inf)
-            best_X = X[idx].copy()
-            best_chi2, best_cov = chi2[idx].copy(), cov[idx].copy()
-            best_dof, best_b = dof[idx].copy(), np.full(idx.size, -1)
-            for b in range(B):
-                act = act0.copy()
-                act[:, b] = False
-                Xb, c2b, covb, okb, dofb = _solve(sub, act, max_iterations)
-                with np.errstate(invalid="ignore"):
-                    gb = chi2_dist.ppf(gate_chi2, np.maximum(dofb, 1))
-                    score = chi2_dist.cdf(c2b, np.maximum(dofb, 1))
-                win = act0[:, b] & okb & (dofb >= 1) & (c2b <= gb) & (score < best)
-                best = np.where(win, score, best)
-                best_X[win], best_chi2[win], best_cov[win] = Xb[win], c2b[win], covb[win]
-                best_dof[win], best_b[win] = dofb[win], b
-            hit = best_b >= 0
-            sel = idx[hit]
-            ok[sel] = True
-            X[sel], chi2[sel], cov[sel], dof[sel] = (best_X[hit], best_chi2[hit],
-                                                     best_cov[hit], best_dof[hit])
-            rejected[sel, best_b[hit]] = True
-            active[sel, best_b[hit]] = False
+        choice, alarm = integrity.select_subsets(c2, dofs, oks, nl, lp, p_fa)
+    else:
+        choice, alarm = np.zeros(E, int), np.zeros(E, bool)
+    ar = np.arange(E)
+    Xs, covs, chi2, ok, dof = X[choice, ar], P[choice, ar], c2[choice, ar], oks[choice, ar], \
+        dofs[choice, ar]
+    rejected = removed[choice] & active0
+    active = active0 & ~rejected
+    if robust and not monitor:
+        # legacy behaviour: without priors a failed test that no subset fixes keeps the fix
+        alarm &= False
+    hpl = vpl = p_nm = None
+    valid = ok & ~alarm
+    if monitor:
+        kept = active
+        sel_code = set_codes[choice]
+        mon = np.zeros((M, E), bool)
+        for m in range(1, M):
+            # fault modes of the selected set: supersets of the exclusion, within the epoch
+            sup = ((set_codes[m] & sel_code) == sel_code) & (set_codes[m] != sel_code)
+            mon[m] = sup & oks[m] & ((act_code & set_codes[m]) == set_codes[m])
+        lpm = np.stack([integrity.mode_log_prior(p, kept, removed[m][None] & kept)
+                        for m in range(M)])
+        p_ff = np.exp(integrity.mode_log_prior(p, kept, np.zeros_like(kept)))
+        res = integrity.protection_levels(Xs[:, :kp], covs[:, :kp, :kp], X[..., :kp],
+                                          P[..., :kp, :kp], lpm, mon, p_ff, integrity_risk,
+                                          p_fa, vertical=solve_height)
+        hpl, vpl, p_nm = res["hpl"], res["vpl"], res["p_unmonitored"]
+        alarm = alarm | (ok & res["alarm"])
+        valid = ok & ~alarm & res["available"]
+        hpl = np.where(ok, hpl, np.nan)
+        vpl = np.where(ok, vpl, np.nan)
+        p_nm = np.where(ok, p_nm, np.nan)
 
-    kp = pb.kp                  # solved coordinates are the leading ones: (x, y[, z])
-    pos = pb.position(X)
+    pos = pb.position(Xs)
     cov3 = np.zeros((E, 3, 3))
-    cov3[:, :kp, :kp] = cov[:, :kp, :kp]
+    cov3[:, :kp, :kp] = covs[:, :kp, :kp]
     pos[~ok] = np.nan
     cov3[~ok] = np.nan
-    clock = X[:, -1] / SPEED_OF_LIGHT if pb.bias else np.full(E, np.nan)
+    clock = Xs[:, -1] / SPEED_OF_LIGHT if pb.bias else np.full(E, np.nan)
     clock = np.where(ok, clock, np.nan)
     return PositionFixes(
         t_s=np.asarray(meas.t_s, dtype=float).copy(),
         pos_m=pos,
         cov_m2=cov3,
-        valid=ok,
+        valid=valid,
         num_bs=np.where(ok, np.sum(active, axis=1), 0).astype(int),
         rejected=rejected,
         clock_bias_s=clock,
         chi2=np.where(ok, chi2, np.nan),
         dof=dof.astype(int),
+        solved=ok.copy(),
+        hpl_m=hpl if hpl is not None else np.full(E, np.nan),
+        vpl_m=vpl if vpl is not None else np.full(E, np.nan),
+        fault_prob=np.where(active0, p, np.nan) if monitor else None,
+        p_unmonitored=p_nm if p_nm is not None else np.full(E, np.nan),
+        alarm=alarm,
     )

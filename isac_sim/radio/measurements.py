@@ -57,6 +57,13 @@ class RadioMeasurements:
     crlb_std_aoa_phi_rad: np.ndarray | None = None    # (E, B) [rad]
     crlb_corr_aoa: np.ndarray | None = None           # (E, B)
     notes: tuple[str, ...] = ()                # warnings of the measurement model, for reports
+    # ---- optional: what the receiver observes of each link's multipath (NLOS identification,
+    # isac_sim.radio.nlos); None where the measurement model does not provide them
+    first_to_strongest_db: np.ndarray | None = None  # (E, B) first / strongest path power [dB]
+    delay_spread_s: np.ndarray | None = None         # (E, B) RMS delay spread of detected paths [s]
+    angle_spread_rad: np.ndarray | None = None       # (E, B) angle spread at the BS [rad]
+    los_snr_ref_db: np.ndarray | None = None         # (E, B) free-space LOS SNR at 1 m [dB]
+    carrier_hz: float | None = None                  # carrier frequency [Hz]
 
     @property
     def num_epochs(self) -> int:
@@ -71,7 +78,7 @@ class RadioMeasurements:
         kw = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("bs_names", "bs_pos_m", "bs_rot", "notes") or v is None:
+            if f.name in ("bs_names", "bs_pos_m", "bs_rot", "notes", "carrier_hz") or v is None:
                 kw[f.name] = v
             else:
                 kw[f.name] = v[idx]
@@ -80,7 +87,16 @@ class RadioMeasurements:
 
 @dataclass(frozen=True)
 class PositionFixes:
-    """Radio-only position estimates per epoch. NaN rows where no fix was possible."""
+    """Radio-only position estimates per epoch (:func:`isac_sim.radio.locate.locate`).
+
+    ``valid`` marks the fixes the receiver vouches for: with integrity monitoring (fault priors
+    given) a consistent solution whose unmonitorable fault modes stay within the integrity
+    risk and whose solution-separation tests pass, with its protection levels; without it
+    every solution. ``solved`` marks every epoch with a least-squares solution (also single-
+    link ToA+AoA fixes and fixes without integrity): ``pos_m`` / ``cov_m2`` hold it there
+    (NaN elsewhere), with the fault-free covariance, for a consumer (e.g. loose fusion) that
+    decides itself; the integrity fields say how far to trust it.
+    """
 
     t_s: np.ndarray        # (E,)
     pos_m: np.ndarray      # (E, 3) estimated position [m]; z is the known height when not solved
@@ -91,3 +107,11 @@ class PositionFixes:
     clock_bias_s: np.ndarray  # (E,) estimated clock bias (NaN when not estimated) [s]
     chi2: np.ndarray       # (E,) weighted residual sum of squares at the solution
     dof: np.ndarray        # (E,) int, measurements minus unknowns
+    # ---- integrity (RAIM / ARAIM-like, isac_sim.radio.integrity); None from older producers
+    solved: np.ndarray | None = None       # (E,) bool, a solution exists (pos_m finite)
+    hpl_m: np.ndarray | None = None        # (E,) horizontal protection level [m], NaN if none
+    vpl_m: np.ndarray | None = None        # (E,) vertical protection level [m]; NaN: z known
+    fault_prob: np.ndarray | None = None   # (E, B) prior fault (NLOS) probability of each link
+    p_unmonitored: np.ndarray | None = None  # (E,) prior of the fault modes not monitorable
+    alarm: np.ndarray | None = None        # (E,) bool, a consistency test failed (no exclusion
+                                           # left that passes): the solution is not vouched for

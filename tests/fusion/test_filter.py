@@ -36,9 +36,11 @@ def test_filter_equals_handwritten_linear_kalman_filter_and_rts_equals_filterpy(
     meas = [Measurement(float(tt), PositionFix(R), z) for tt, z in zip(t, zs)]
     x0 = np.zeros(9)
     x0[3], x0[8] = 0.01, 1.0
+    # the innovation monitor off: these measurements are noisier than their R on purpose
     res = run_filter(x0, P0, 0.0, measurements=meas,
                      config=FilterConfig(noise=q, gate=GateConfig(probability=None,
-                                                                  recover_after_s=None)))
+                                                                  recover_after_s=None,
+                                                                  nis_window_s=None)))
     # hand-written KF (textbook form, no Joseph)
     x, P = x0.copy(), P0.copy()
     H = np.zeros((3, 9))
@@ -98,7 +100,7 @@ def test_nees_and_nis_inside_chi2_bounds_on_known_noise():
     inside = np.mean((avg >= lo) & (avg <= hi))
     assert inside >= 0.9, f"only {inside:.0%} of the steps' mean NEES inside [{lo:.2f}, {hi:.2f}]"
     s = consistency_summary(np.concatenate(nis_all), np.concatenate(dof_all))
-    assert s["mean_lo"] <= s["mean"] <= s["mean_hi"], s
+    assert s["mean_lo"] <= s["expected"] <= s["mean_hi"], s   # CI of the mean covers dof
     assert 0.93 <= s["inside_share"] <= 0.97, s
 
 
@@ -226,10 +228,12 @@ def test_lost_filter_reinitialises_from_a_snapshot_fix():
     e = np.linalg.norm(res.x[:, :3] - truth.state(res.t_s)[:, :3], axis=1)
     assert e[res.t_s < 0.9].min() > 25 and e[res.t_s > res.resets[0] + 1.0].max() < 1.0
     assert any(g.forced for g in res.gates)
-    # with recovery off it stays lost
+    # with recovery (and the innovation monitor, which would notice the short ranges taken
+    # beyond the gate) off it stays lost
     stuck = run_filter(x0, P0 * 0.01, 0.0, vo=vo, measurements=meas,
                        config=FilterConfig(noise=QUIET, gate=GateConfig(probability=0.99,
-                                                                        recover_after_s=None)))
+                                                                        recover_after_s=None,
+                                                                        nis_window_s=None)))
     es = np.linalg.norm(stuck.x[:, :3] - truth.state(stuck.t_s)[:, :3], axis=1)
     assert es[(stuck.t_s > res.resets[0] + 1.0) & (stuck.t_s < 10.0)].max() > 10.0
 

@@ -173,7 +173,9 @@ def test_vertical_decoupling_drops_only_the_vertical_horizontal_correlation():
     _, _, Qd = predict_vo(x, inc, 0, 1.0, ProcessNoise(**base, decouple_vertical=True))
     assert abs(Qc[2, 0]) > 0 and Qd[2, 0] == 0 and Qd[2, 1] == 0 and Qd[2, 3] == 0
     keep = np.ones_like(Qc, bool)
-    keep[2, [0, 1, 3]] = keep[[0, 1, 3], 2] = False
-    keep[6, [4, 5, 7]] = keep[[4, 5, 7], 6] = False
+    for z in (2, 6):                      # p_z, v_z against p_x, p_y, yaw, v_x, v_y, yaw_rate
+        keep[z, [0, 1, 3, 4, 5, 7]] = keep[[0, 1, 3, 4, 5, 7], z] = False
+    assert abs(Qc[2, 4]) > 0 and Qd[2, 4] == Qd[6, 0] == Qd[6, 3] == Qd[2, 7] == 0
+    assert Qd[2, 6] == Qc[2, 6] != 0      # the vertical position-velocity pair stays correlated
     np.testing.assert_allclose(Qd[keep], Qc[keep])
     assert np.linalg.eigvalsh(Qd[:8, :8]).min() > -1e-15

@@ -98,7 +98,10 @@ def test_cli_peb_map_and_bad_spacing(tmp_path):
 def test_signal_model_runs_end_to_end(tmp_path):
     from isac_sim.pipeline import run_scenario
 
-    base = [f"output.dir={tmp_path / 'runs'}", "output.plots=false", "camera=null", "vo=null"]
+    # one LOS link an epoch on this street: integrity would refuse every fix, so the plain
+    # least-squares fixes of the two models are compared
+    base = [f"output.dir={tmp_path / 'runs'}", "output.plots=false", "camera=null", "vo=null",
+            "positioning.integrity=false"]
     geo = run_scenario(load_scenario(ROOT / "scenes" / "smoke.yaml", base), progress=False,
                        log=lambda *a: None)
     sig = run_scenario(load_scenario(ROOT / "scenes" / "smoke.yaml",

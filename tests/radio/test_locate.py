@@ -200,13 +200,16 @@ def test_nlos_bias_is_rejected(nbs, use):
     assert fix.valid.all()
     hit = fix.rejected[np.arange(200), bad]
     assert hit.mean() > 0.95
-    assert fix.rejected.sum(axis=1).max() == 1
-    assert (fix.num_bs[hit] == nbs - 1).all()
+    # exclusion removes more than the biased link only where the rest fails its own test
+    # (a false alarm at 1 - gate_chi2)
+    assert (fix.rejected.sum(axis=1) == 1).mean() > 0.95
+    assert (fix.num_bs == nbs - fix.rejected.sum(axis=1)).all()
     clean = np.zeros((200, nbs), bool)
     clean[np.arange(200), bad] = True
     peb = crlb.peb_m(ue, bs, rot, meas.std_toa_s, _aoa_cov(meas), ~clean, use=use)
     err = _err(fix, ue, (0, 1))
-    assert np.sqrt(np.mean(err[hit] ** 2)) < 1.5 * np.sqrt(np.mean(peb[hit] ** 2))
+    one = hit & (fix.rejected.sum(axis=1) == 1)
+    assert np.sqrt(np.mean(err[one] ** 2)) < 1.5 * np.sqrt(np.mean(peb[one] ** 2))
     assert np.nanmedian(_err(naive, ue, (0, 1))) > 5 * np.median(err)
 
 

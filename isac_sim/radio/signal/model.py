@@ -27,7 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...geometry.errors import InputError
+from ..clock import ue_clock_offsets
 from ..crlb import angle_std_corr, pilot_delay_std_s, upa_angle_cov
+from ..geometric import los_snr_ref_db
 from ..link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, \
     with_angle_floor
 from ..measurement_model import MeasurementModel, register_measurement_model
@@ -141,7 +143,7 @@ class SignalModel(MeasurementModel):
         sig = m.signal
         E, B = table.num_epochs, len(table.bs_names)
         df = table.paths
-        imp = self._draw_impairments(rng, E, B)
+        imp = self._draw_impairments(rng, table.t_s, B)
 
         offset_std = np.hypot(m.clock_offset_std_s, sig.bs_sync_error_std_s)
         period = self.grid.unambiguous_delay_s
@@ -188,15 +190,20 @@ class SignalModel(MeasurementModel):
             crlb_std_toa_s=crlb["std_toa_s"],
             crlb_std_aoa_theta_rad=np.where(crlb["valid"], ct_a, np.nan),
             crlb_std_aoa_phi_rad=np.where(crlb["valid"], cp_a, np.nan),
-            crlb_corr_aoa=np.where(crlb["valid"], cc_a, np.nan), notes=tuple(notes))
+            crlb_corr_aoa=np.where(crlb["valid"], cc_a, np.nan), notes=tuple(notes),
+            # free-space LOS reference along the estimated angles (NLOS prior, radio/nlos.py)
+            los_snr_ref_db=mask(los_snr_ref_db(radio, self.budget, g["aoa_theta_rad"],
+                                               g["aoa_phi_rad"], g["aod_theta_rad"],
+                                               g["aod_phi_rad"]), fin_b),
+            carrier_hz=float(radio.frequency_hz))
 
-    def _draw_impairments(self, rng: np.random.Generator, E: int, B: int) -> _Impairments:
+    def _draw_impairments(self, rng: np.random.Generator, t_s: np.ndarray, B: int
+                           ) -> _Impairments:
         """Draw the impairments in a fixed order (clock, sync, element phases, per-BS seeds)
         so one seed fixes every number."""
         m = self.radio.measurement
         sig = m.signal
-        clock = (rng.normal(0.0, m.clock_offset_std_s, E) if m.clock_offset_std_s > 0
-                 else np.zeros(E))
+        clock = ue_clock_offsets(t_s, m, rng)
         sync = (rng.normal(0.0, sig.bs_sync_error_std_s, B) if sig.bs_sync_error_std_s > 0
                 else np.zeros(B))
         elem_phase = [rng.normal(0.0, sig.element_phase_error_std_rad, bs.array.num_elements)

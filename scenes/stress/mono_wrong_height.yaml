@@ -1,0 +1,67 @@
+# Stress: monocular VO with a wrong camera height. Geometric mono VO takes its scale from the
+# camera's height above the road; told 1.68 m for a camera at 1.60 m, every translation is 5 %
+# too long. Same city, route and frames as scenes/default.yaml (seed 7: the frame cache is shared).
+name: stress-mono-wrong-height
+seed: 7
+scene:
+  kind: procedural
+  blocks: [4, 3]
+  block_size_m: [60, 60]
+  street_width_m: 14
+  building_height_m: [8, 40]
+  lot_width_m: [12, 30]
+  sidewalk_m: 3
+  facade_materials: [concrete, brick, glass]
+  ground_material: concrete      # ITU concrete has data 1-330 GHz; asphalt only to 40 GHz
+  street_furniture: true
+trajectory:
+  kind: drive
+  length_m: 400
+  speed_mps: 10
+  rate_hz: 10
+  max_accel_mps2: 2.0
+  max_lat_accel_mps2: 3.0
+  height_m: 1.5
+radio:
+  frequency_hz: 28.0e9
+  bandwidth_hz: 400.0e6
+  num_subcarriers: 1024
+  tx_power_dbm: 30
+  noise_figure_db: 7
+  max_depth: 3
+  rate_hz: 10
+  ue_array: {rows: 1, cols: 1, pattern: iso}
+  base_stations:
+    - {name: gnb-sw, position: [0, 0, 25], yaw_deg: 45, tilt_deg: 5,
+       array: {rows: 8, cols: 8, spacing_wavelengths: 0.5, pattern: tr38901}}
+    - {name: gnb-se, position: [296, 0, 25], yaw_deg: 135, tilt_deg: 5,
+       array: {rows: 8, cols: 8, spacing_wavelengths: 0.5, pattern: tr38901}}
+    - {name: gnb-ne, position: [296, 222, 25], yaw_deg: -135, tilt_deg: 5,
+       array: {rows: 8, cols: 8, spacing_wavelengths: 0.5, pattern: tr38901}}
+    - {name: gnb-c, position: [148, 111, 30], yaw_deg: 90, tilt_deg: 10,
+       array: {rows: 8, cols: 8, spacing_wavelengths: 0.5, pattern: tr38901}}
+  measurement:
+    model: geometric
+    use: [toa, aoa]
+    min_std_toa_s: 1.0e-10       # 3 cm: synchronisation / hardware floor
+    min_std_angle_rad: 0.0035    # 0.2 deg: array calibration floor
+positioning:
+  solve_height: false
+  robust: true
+camera:                          # the camera twin: textured frames of the same world (docs/camera.md)
+  width: 640                     # KITTI-like aspect; multiples of 64 suit the VO networks
+  height: 192
+  fov_deg: 90                    # horizontal; or fx/cx/cy [px]
+  rate_hz: 10
+  spp: 4
+  integrator: direct             # sun with shadows + sky fill; `path` adds inter-reflections
+  mount: {position_m: [0.0, 0.0, 0.1], pitch_deg: 0}   # 1.6 m above the road
+  stereo_baseline_m: null        # 0.54 for a KITTI-like stereo rig
+  depth: false
+  lighting: {sky: sunsky, sun_elevation_deg: 40, sun_azimuth_deg: 135, turbidity: 3}
+vo:                              # geometric mono told the camera is 1.68 m high (true: 1.60 m)
+  method: geometric_mono
+  camera_height_m: 1.68
+
+
+output: {dir: runs, plots: false}
