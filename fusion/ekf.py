@@ -300,16 +300,30 @@ def link_nlos_posterior(kf: FusionEKF, link: list[Measurement], gate: GateConfig
 
 
 def _link_decision(kf: FusionEKF, link: list[Measurement], gate: GateConfig
-                   ) -> tuple[bool, bool]:
-    """Return ``(veto, accept)`` for a link: with an NLOS prior its posterior decides, and an
-    accepted link is taken whole, past the chi-square gate (:func:`link_nlos_posterior`);
-    without one, :func:`_link_fails` vetoes it and each observable passes its own gate."""
+                   ) -> tuple[bool, bool, float]:
+    """Return ``(veto, accept, q)`` for a link: with an NLOS prior its posterior ``q`` decides,
+    and an accepted link is taken whole, past the chi-square gate (:func:`link_nlos_posterior`);
+    without one, :func:`_link_fails` vetoes it and each observable passes its own gate
+    (``q = 0``)."""
     if link[0].model.kind in LINK_KINDS:
         post = link_nlos_posterior(kf, link, gate)
         if post is not None:
             veto = post >= gate.nlos_posterior_max
-            return veto, not veto
-    return _link_fails(kf, link, gate), False
+            return veto, not veto, post
+    return _link_fails(kf, link, gate), False, 0.0
+
+
+def nlos_noise(m: Measurement, q: float, gate: GateConfig) -> np.ndarray | None:
+    """The NLOS part of the noise a link's measurement ``m`` is applied with when its link's
+    posterior NLOS probability is ``q``: the second moment of the NLOS excess times ``q``
+    (``q sigma_b^2`` on a range, ``q sigma_a^2`` per angle), the moment-matched covariance of
+    the LOS/NLOS mixture. Negligible for a link that is clearly LOS; it keeps a small
+    undetectable NLOS bias from being taken at LOS precision."""
+    if q <= 0 or m.model.kind not in LINK_KINDS:
+        return None
+    s2 = gate.nlos_range_std_m ** 2 if m.model.kind in ("toa", "tdoa") else \
+        gate.nlos_angle_std_rad ** 2
+    return np.eye(m.model.dim) * q * s2
 
 
 def _link_fails(kf: FusionEKF, link: list[Measurement], gate: GateConfig) -> bool:
@@ -386,12 +400,13 @@ def run_filter(x0, P0, t0_s: float, *, vo: VOIncrements | None = None,
         widened[k] = F_inf is not None or (action.F is not None and not action.reinitialised)
         xp[k], Pp[k], F_hist[k] = kf.x, kf.P, F_tot
         for link in _gating_order(kf, here, cfg.order):
-            veto, take = _link_decision(kf, link, cfg.gate) if cfg.link_gating else (False, False)
+            veto, take, q = (_link_decision(kf, link, cfg.gate) if cfg.link_gating
+                             else (False, False, 0.0))
             for m in link:
                 # aiding (``track=False``, e.g. the known road height) is a constraint, not a
                 # measurement that can be an outlier: it is never gated out
                 g = kf.update(t, m.model, m.z, veto=veto, accept=take or not m.track,
-                              measurement_id=m.id)
+                              measurement_id=m.id, extra_R=nlos_noise(m, q, cfg.gate))
                 gates.append(watch.record(m, g, action, t))
                 if g.accepted and m.is_radio_track:
                     monitor.add(t, g.nis, g.dof)

@@ -91,14 +91,15 @@ class FusionEKF:
         return y, S, float(y @ np.linalg.solve(S, y))
 
     def update(self, t_s: float, model: MeasurementModel, z, *, force: bool = False,
-               veto: bool = False, accept: bool = False, measurement_id: Any = None
-               ) -> GateRecord:
+               veto: bool = False, accept: bool = False, measurement_id: Any = None,
+               extra_R: np.ndarray | None = None) -> GateRecord:
         """Gate, weight and (if accepted) apply measurement ``z`` of ``model``; return the record.
 
         ``force`` skips the gate and the Huber weight; ``veto`` rejects the measurement whatever
         its NIS (its link failed the gate on another observable); ``accept`` takes it whatever
-        its NIS (its link passed the NLOS test), with its Huber weight; ``measurement_id`` is
-        copied into the record.
+        its NIS (its link passed the NLOS test), with its Huber weight; ``extra_R`` is added to
+        the noise it is applied with (the NLOS part of a link's noise, see
+        :func:`fusion.ekf.link_nlos_posterior`); ``measurement_id`` is copied into the record.
         """
         z = np.asarray(z, dtype=float).reshape(-1)
         y, S, nis = self.innovation(model, z)
@@ -109,7 +110,8 @@ class FusionEKF:
         ok = ok and not veto
         if ok:
             self.kf.update(z.reshape(-1, 1), lambda x: model.H(x[:, 0]),
-                           lambda x: model.h(x[:, 0]).reshape(-1, 1), R=model.R / w,
+                           lambda x: model.h(x[:, 0]).reshape(-1, 1),
+                           R=model.R / w + (0.0 if extra_R is None else extra_R),
                            residual=lambda a, b: model.residual(a, b).reshape(-1, 1))
             self.kf.x[YAW, 0] = wrap_angle(self.kf.x[YAW, 0])
             self.kf.P = 0.5 * (self.kf.P + self.kf.P.T)

@@ -360,12 +360,14 @@ class PositioningConfig(Strict):
     integrity: bool = True
     """Monitor integrity: NLOS fault priors per link, protection levels, and no fix where the
     receiver cannot vouch for one. False: every solution is a fix, protection levels NaN."""
-    integrity_risk: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
+    integrity_risk: Annotated[float, Field(gt=0, lt=0.5)] = 1e-2
     """Probability per epoch that the horizontal (and, with ``solve_height``, vertical) error
-    exceeds its protection level undetected. 1e-3 is far looser than aviation's 1e-7 per
+    exceeds its protection level undetected. 1e-2 is far looser than aviation's 1e-7 per
     approach (RTCA DO-229 / ARAIM LPV-200, Blanch et al. 2015) because the link fault priors
-    of a city are 10^-2 .. 1, not 10^-5 per satellite; it is what a run of 10^3 .. 10^4
-    epochs can verify."""
+    of a city are 10^-2 .. 1, not 10^-5 per satellite: with two LOS links at a prior of ~0.03
+    each, the unmonitorable "both faulty" mode alone is ~1e-3, so a risk of 1e-3 leaves no
+    budget and refuses most two-link fixes. It matches the suite's 1 % misleading-information
+    target, which the equal-allocation bound meets with margin (docs/robustness.md)."""
     false_alarm_probability: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
     """False-alarm probability per epoch of the chi-square test and (shared over the fault
     modes) of the solution-separation tests. 1e-3: each false alarm costs a fix (continuity),
