@@ -135,7 +135,9 @@ def protection_levels(x0: np.ndarray, P0: np.ndarray, Xm: np.ndarray, Pm: np.nda
     subset solutions; ``log_prior (M, E)`` their priors; ``monitored (M, E)`` which are fault
     modes of the epoch with a solution; ``p_fault_free (E,)`` the prior of no fault among the
     selected links. Returns ``hpl``, ``vpl`` (NaN unless ``vertical``), ``p_unmonitored``,
-    ``available`` (``P_nm < integrity_risk``) and ``alarm`` (a separation test failed).
+    ``available`` (``P_nm < integrity_risk``), ``alarm`` (a separation test failed) and
+    ``worst`` (the mode whose separation exceeds its threshold most, -1 without an alarm:
+    the candidate exclusion).
     """
     M, E = monitored.shape
     pi = np.where(monitored, np.exp(log_prior), 0.0)
@@ -148,6 +150,8 @@ def protection_levels(x0: np.ndarray, P0: np.ndarray, Xm: np.ndarray, Pm: np.nda
     a_v = budget / 2.0
     k_fa = k_of(p_fa / (2.0 * n_axes * np.maximum(n_mon, 1)))
     alarm = np.zeros(E, bool)
+    worst = np.full(E, -1)                 # the mode whose separation exceeds its test most
+    worst_ratio = np.ones(E)
     pl = []
     for q in range(n_axes):
         a = a_v if q == 2 else a_h
@@ -163,9 +167,16 @@ def protection_levels(x0: np.ndarray, P0: np.ndarray, Xm: np.ndarray, Pm: np.nda
             with np.errstate(divide="ignore", invalid="ignore"):
                 km = k_of(a / (2.0 * (n_mon + 1) * np.maximum(pi[m], 1e-300)))
             sep = np.abs(Xm[m, :, q] - x0[:, q])
-            alarm |= mon & (sep > thr * (1 + 1e-9) + 1e-12)
+            over = mon & (sep > thr * (1 + 1e-9) + 1e-12)
+            alarm |= over
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(over, sep / np.maximum(thr, 1e-300), 0.0)
+            hit = over & (ratio > worst_ratio)
+            worst = np.where(hit, m, worst)
+            worst_ratio = np.where(hit, ratio, worst_ratio)
             level = np.where(mon, np.maximum(level, thr + km * sk), level)
         pl.append(level)
     hpl = np.hypot(pl[0], pl[1])
     vpl = pl[2] if vertical else np.full(E, np.nan)
-    return dict(hpl=hpl, vpl=vpl, p_unmonitored=p_nm, available=available, alarm=alarm)
+    return dict(hpl=hpl, vpl=vpl, p_unmonitored=p_nm, available=available, alarm=alarm,
+                worst=worst)

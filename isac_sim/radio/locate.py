@@ -396,19 +396,38 @@ def locate(meas: RadioMeasurements, *, use: Sequence[str] = ("toa", "aoa"),
     hpl = vpl = p_nm = None
     valid = ok & ~alarm
     if monitor:
-        kept = active
-        sel_code = set_codes[choice]
-        mon = np.zeros((M, E), bool)
-        for m in range(1, M):
-            # fault modes of the selected set: supersets of the exclusion, within the epoch
-            sup = ((set_codes[m] & sel_code) == sel_code) & (set_codes[m] != sel_code)
-            mon[m] = sup & oks[m] & ((act_code & set_codes[m]) == set_codes[m])
-        lpm = np.stack([integrity.mode_log_prior(p, kept, removed[m][None] & kept)
-                        for m in range(M)])
-        p_ff = np.exp(integrity.mode_log_prior(p, kept, np.zeros_like(kept)))
-        res = integrity.protection_levels(Xs[:, :kp], covs[:, :kp, :kp], X[..., :kp],
-                                          P[..., :kp, :kp], lpm, mon, p_ff, integrity_risk,
-                                          p_fa, vertical=solve_height)
+        def levels(choice):
+            kept = active0 & ~(removed[choice] & active0)
+            sel_code = set_codes[choice]
+            mon = np.zeros((M, E), bool)
+            for m in range(1, M):
+                # fault modes of the selected set: supersets of the exclusion, in the epoch
+                sup = ((set_codes[m] & sel_code) == sel_code) & (set_codes[m] != sel_code)
+                mon[m] = sup & oks[m] & ((act_code & set_codes[m]) == set_codes[m])
+            lpm = np.stack([integrity.mode_log_prior(p, kept, removed[m][None] & kept)
+                            for m in range(M)])
+            p_ff = np.exp(integrity.mode_log_prior(p, kept, np.zeros_like(kept)))
+            return integrity.protection_levels(X[choice, ar][:, :kp],
+                                               P[choice, ar][:, :kp, :kp], X[..., :kp],
+                                               P[..., :kp, :kp], lpm, mon, p_ff,
+                                               integrity_risk, p_fa, vertical=solve_height)
+
+        res = levels(choice)
+        # exclusion after a separation alarm (ARAIM FDE, one round): the mode that failed its
+        # test most becomes the selection if its own chi-square test passes; its own modes
+        # and separation tests are then evaluated afresh
+        w = res["worst"]
+        cand = ok & res["alarm"] & (w >= 0)
+        wi = np.where(cand, w, 0)
+        passes = cand & oks[wi, ar] & ((dofs[wi, ar] < 1) | (
+            c2[wi, ar] <= integrity.chi2_gate(dofs[wi, ar], p_fa)))
+        if passes.any():
+            choice = np.where(passes, wi, choice)
+            Xs, covs, chi2, ok, dof = (X[choice, ar], P[choice, ar], c2[choice, ar],
+                                       oks[choice, ar], dofs[choice, ar])
+            rejected = removed[choice] & active0
+            active = active0 & ~rejected
+            res = levels(choice)
         hpl, vpl, p_nm = res["hpl"], res["vpl"], res["p_unmonitored"]
         alarm = alarm | (ok & res["alarm"])
         valid = ok & ~alarm & res["available"]

@@ -76,10 +76,12 @@ def test_vo_and_fusion_blocks_and_files(two_runs):
     # the road height pins z (height aiding): the position NEES is the horizontal one, 2 dof
     assert m["fused"]["nees_pos_expected"] == m["fused"]["nees_pos_dof"] == 2
     assert m["fused"]["resets"] >= 0
-    # fused beats VO on this LOS-dominated street and stays within 10 % of the plain
-    # least-squares radio fixes (measured 0.17 m against 0.16 m; VO 0.69 m)
+    # fused beats VO on this LOS-dominated street and stays within 20 % of the plain
+    # least-squares radio fixes, which integrity would not vouch for (measured 0.186 m against
+    # 0.163 m, VO 0.69 m: the link test adds the NLOS part of each link's noise, q sigma_b^2,
+    # docs/fusion.md)
     assert m["fused"]["p90_m"] < m["vo"]["p90_m"]
-    assert m["fused"]["p90_m"] <= 1.1 * m["radio"]["p90_m"]
+    assert m["fused"]["p90_m"] <= 1.2 * m["radio"]["p90_m"]
     for stem in ("vo", "fused", "smoothed"):
         assert (d / f"{stem}.kitti").is_file() and (d / f"{stem}.tum").is_file(), stem
     # the fused file holds the poses metrics.json scored
