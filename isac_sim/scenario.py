@@ -572,6 +572,11 @@ class FusionProcessNoise(Strict):
     keeps the road-height aiding from turning VO's vertical drift into forward error)."""
 
 
+#: ``fusion.init.scale_std`` when not given, by ``vo.method`` (None: no VO section).
+SCALE_STD_BY_VO = {"geometric_stereo": 0.02, "emulated": 0.02, "clstm": 0.05, "deepvo": 0.05,
+                   "geometric_mono": 0.05, "file": 0.1, None: 0.1}
+
+
 class FusionInit(Strict):
     """Initial state of the fusion EKF."""
 
@@ -587,8 +592,11 @@ class FusionInit(Strict):
     speed_std_mps: PosFloat = 2.0
     scale: PosFloat = 1.0
     """Initial VO scale correction (metric translation = scale x VO translation)."""
-    scale_std: PosFloat = 0.1
-    """Its std; raise it for a monocular VO whose scale is unknown."""
+    scale_std: PosFloat | None = None
+    """Its std; None: by VO source (:data:`SCALE_STD_BY_VO`: 2 % for a metric stereo or
+    emulated VO, 5 % for the monocular methods, whose scale comes from a camera height or
+    training, 10 % for a file or without VO). Too broad a prior lets the smoother blame the
+    scale for what heading drift did."""
     min_baseline_m: PosFloat = 5.0
     """``radio``: distance between fixes that sets the initial heading [m]."""
 

@@ -19,6 +19,7 @@ from fusion import (FilterConfig, FilterResult, GateConfig, ProcessNoise, StateL
 
 from ..geometry import InputError, Trajectory, pose_from_xyz_yaw
 from ..radio.measurements import PositionFixes, RadioMeasurements
+from ..scenario import SCALE_STD_BY_VO
 from .context import RunContext, scenario_input_error
 from .fusion_inputs import FIX_ID, loose_measurements, radio_anchors, tight_measurements
 from .radio import RadioResult
@@ -46,14 +47,15 @@ class FusionResult:
 
 
 def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | None,
-                  layout: StateLayout, rng: np.random.Generator
+                  layout: StateLayout, rng: np.random.Generator, vo_method: str | None = None
                   ) -> tuple[float, np.ndarray, np.ndarray]:
     """Return the filter's start ``(t0_s, x0 (n,), P0 (n, n))`` for ``fusion.init``.
 
     ``source: truth``: the true pose and velocity at the first ground-truth epoch, the start
     VO-only is anchored at too (the same knowledge, so the two compare fairly), with P0 from
     the stated stds; ``init.perturb`` adds an error drawn from P0 (an uncertain start);
-    ``source: radio``: the first radio fix, heading
+    The scale std is ``init.scale_std`` or, unset, that of the VO source ``vo_method``
+    (:data:`~isac_sim.scenario.SCALE_STD_BY_VO`); ``source: radio``: the first radio fix, heading
     and speed from the first fix at least ``min_baseline_m`` away.
     """
     ini = cfg.init
@@ -64,7 +66,8 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
     sd[4:7] = ini.speed_std_mps
     sd[6] = min(ini.speed_std_mps, 0.5)
     sd[7] = 0.2
-    sd[8] = ini.scale_std
+    sd[8] = ini.scale_std if ini.scale_std is not None else \
+        SCALE_STD_BY_VO[vo_method if vo_method in SCALE_STD_BY_VO else None]
     if layout.clock:
         sd[9] = 1.0e3
     x0 = np.zeros(n)
@@ -158,7 +161,8 @@ def fusion_stage(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None
         else:
             ms, ids = loose_measurements(fixes, known_z=ctx.known_z,
                                          height_std_m=cfg.height_aiding_std_m)
-        t0, x0, P0 = initial_state(cfg, ctx.gt, fixes, ctx.known_z, layout, ctx.rng("fusion"))
+        t0, x0, P0 = initial_state(cfg, ctx.gt, fixes, ctx.known_z, layout, ctx.rng("fusion"),
+                                   vo_method=scn.vo.method if scn.vo is not None else None)
         filt = FilterConfig(
             layout=layout,
             # the schema mirrors fusion.ProcessNoise field by field (fusion may not import it)
