@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from fusion import (FilterConfig, FusionEKF, GateConfig, InconsistentRatesError, Measurement,
+from fusion import (Anchor, FilterConfig, FusionEKF, GateConfig, InconsistentRatesError, Measurement,
                     NoOverlapError, NotPositiveDefiniteError, PositionFix, ProcessNoise,
                     StateLayout, ToA, VOIncrements, chi2_bounds, consistency_summary, nees,
                     nlos_rejection_scores, rts_smooth, run_filter)
@@ -334,3 +334,29 @@ def test_filter_config_rejects_unknown_modes():
         FilterConfig(order="best")
     with pytest.raises(ValueError, match="vo_mode.*fix"):
         FilterConfig(vo_mode="fuse")
+
+
+def test_false_lock_on_an_nlos_ghost_recovers_at_integrity_checked_anchors():
+    """Started on an NLOS ghost 25 m off with a confident P (the state an accepted NLOS link
+    leaves), with every link NLOS-looking (prior 0.9) so that no link is believed against the
+    state, the filter rejects the truth; RAIM-checked fixes (anchors: the truth plus noise, with
+    their protection level) disagree with it by more than their HPL, and after
+    recover_after_s it re-initialises there and converges. Without anchors it stays locked."""
+    truth, vo, meas, _, x0 = _scenario(6)
+    meas = [Measurement(m.t_s, m.model, m.z, m.track, m.id, nlos_prior=0.9) for m in meas]
+    ghost = x0.copy()
+    ghost[0] += 25.0
+    rng = np.random.default_rng(11)
+    t_a = np.unique([m.t_s for m in meas])
+    p_a = truth.state(t_a)[:, :3] + rng.normal(0.0, 0.1, (len(t_a), 3))
+    anchors = [Anchor(float(t), p, np.eye(3) * 0.01, hpl_m=1.0) for t, p in zip(t_a, p_a)]
+    cfg = FilterConfig(noise=QUIET, gate=GateConfig(probability=0.99, recover_after_s=1.0))
+    res = run_filter(ghost, P0 * 0.01, 0.0, vo=vo, measurements=meas, config=cfg,
+                     anchors=anchors)
+    e = np.linalg.norm(res.x[:, :2] - truth.state(res.t_s)[:, :2], axis=1)
+    assert len(res.resets) == 1 and 1.0 <= res.resets[0] <= 1.5
+    assert e[res.t_s < 0.9].min() > 20 and e[res.t_s > res.resets[0] + 1.0].max() < 1.0
+    locked = run_filter(ghost, P0 * 0.01, 0.0, vo=vo, measurements=meas, config=cfg,
+                        anchors=[])
+    el = np.linalg.norm(locked.x[:, :2] - truth.state(locked.t_s)[:, :2], axis=1)
+    assert not locked.resets and np.median(el[locked.t_s > 5.0]) > 10.0
