@@ -1,6 +1,6 @@
-"""Pose <-> 6-vector ``[t_x, t_y, t_z, r_x, r_y, r_z]`` (m, rad; ``r`` the rotation vector), by
-``cv2.Rodrigues`` (the geometric methods' own conversion; see :mod:`isac_sim.geometry.lie` for
-the scipy-based one the learned models' labels use).
+"""Pose <-> 6-vector ``[t_x, t_y, t_z, r_x, r_y, r_z]`` (m, rad; ``r`` the rotation vector):
+``cv2.Rodrigues`` one way, scipy the other (OpenCV's matrix-to-vector zeroes rotations below
+~1e-5 rad); :mod:`isac_sim.geometry.lie` has the all-scipy one the learned models' labels use.
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ def _rotvec_to_matrix(r: np.ndarray) -> np.ndarray:
 
 
 def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
-    import cv2
+    # scipy, not cv2.Rodrigues: OpenCV returns a zero vector below ~1e-5 rad (a hypothesis
+    # case: rotvec [0, 0, 1e-5] came back as 0)
+    from scipy.spatial.transform import Rotation  # deferred: scipy (import cost)
 
-    return cv2.Rodrigues(np.asarray(R, dtype=np.float64))[0].ravel()
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
 
 
 def pose_to_vec(T: np.ndarray) -> np.ndarray:
