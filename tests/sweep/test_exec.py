@@ -129,13 +129,19 @@ def _wait_for(out: Path, proc: subprocess.Popen, more_than: int) -> None:
 
 def test_ctrl_c_and_sigkill_then_resume_give_every_run_once_and_the_same_summary(ref, tmp_path):
     f, res = ref
-    out = tmp_path / "killed"
-    # Ctrl-C (SIGINT to the terminal's process group) once a run has finished
-    proc = _start(f, out)
-    _wait_for(out, proc, 0)
-    os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    n_int = len(finished(out))
+    # Ctrl-C (SIGINT to the terminal's process group) once a run has finished. The runs take
+    # well under a second each: a Ctrl-C that lands after the last one has nothing to
+    # interrupt (exit 0, all 8 done), so that attempt is repeated in a fresh folder; a sweep
+    # that swallows the Ctrl-C with runs left still fails below.
+    for attempt in range(3):
+        out = tmp_path / f"killed{attempt}"
+        proc = _start(f, out)
+        _wait_for(out, proc, 0)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        n_int = len(finished(out))
+        if not (proc.returncode == 0 and n_int == 8):
+            break
     assert proc.returncode == 1 and "interrupted" in err and "--resume" in err, err
     assert 0 < n_int < 8, f"Ctrl-C landed outside the sweep ({n_int} runs done)"
     df = pd.read_parquet(out / "summary.parquet")  # written on the way out
