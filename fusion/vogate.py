@@ -45,13 +45,13 @@ def _step_vector(vo: VOIncrements, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _pair_nis(vo: VOIncrements, k: int, r: int, gate: GateConfig) -> float:
     """NIS of step ``k`` against step ``r`` with rates held (module docstring)."""
-    T = vo.t_s[1:] - vo.t_s[:-1]
+    Tk, Tr = vo.t_s[k + 1] - vo.t_s[k], vo.t_s[r + 1] - vo.t_s[r]
     z, R = _step_vector(vo, k)
     zr, Rr = _step_vector(vo, r)
-    f = T[k] / T[r]
+    f = Tk / Tr
     dt = abs(0.5 * (vo.t_s[k] + vo.t_s[k + 1]) - 0.5 * (vo.t_s[r] + vo.t_s[r + 1]))
-    M = np.diag([(gate.vo_manoeuvre_accel_mps2 * dt * T[k]) ** 2] * 3
-                + [(gate.vo_manoeuvre_yaw_accel_radps2 * dt * T[k]) ** 2])
+    M = np.diag([(gate.vo_manoeuvre_accel_mps2 * dt * Tk) ** 2] * 3
+                + [(gate.vo_manoeuvre_yaw_accel_radps2 * dt * Tk) ** 2])
     d = z - f * zr
     d[3] = (d[3] + np.pi) % (2 * np.pi) - np.pi
     return float(d @ np.linalg.solve(R + f * f * Rr + M, d))

@@ -230,7 +230,7 @@ def cached_estimate(ctx: RunContext, seq) -> tuple[VOResult, bool]:
 
 
 def _camera_increments(ctx: RunContext, cam: CameraResult | None, info: dict) -> VOIncrements:
-    scn, v = ctx.scenario, ctx.scenario.vo
+    v = ctx.scenario.vo
     if cam is None or not cam.whole:
         raise InputError("vo.method", f"{v.method} needs camera frames but the scenario has "
                          "no camera section", "add `camera: {}` or use vo.method: file")
