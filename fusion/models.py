@@ -110,23 +110,32 @@ class TDoA(ToA):
 
 class AoA(MeasurementModel):
     """Zenith and azimuth [rad] of the UE seen from a base-station array ``(s, R_world_array)``.
-    ``cov_rad2`` (2, 2) over ``(theta, phi)``."""
+    ``cov_rad2`` (2, 2) over ``(theta, phi)``; ``bias_index``: where the array's AoA bias pair
+    sits in the state (:meth:`fusion.state.StateLayout.aoa_bias_index`), added to the angles
+    (None: no bias state)."""
 
     kind = "aoa"
     dim = 2
     angle_rows = (1,)
 
-    def __init__(self, bs_pos_m, R_world_array, cov_rad2, *, source=None):
+    def __init__(self, bs_pos_m, R_world_array, cov_rad2, *, source=None,
+                 bias_index: int | None = None):
         self.s = np.asarray(bs_pos_m, dtype=float)
         self.Rwa = np.asarray(R_world_array, dtype=float)
+        self.bias_index = bias_index
         super().__init__(cov_rad2, source=source)
 
     def h(self, x):
-        return angles_of(self.Rwa.T @ (x[POS] - self.s))
+        a = angles_of(self.Rwa.T @ (x[POS] - self.s))
+        if self.bias_index is not None:
+            a = a + x[self.bias_index:self.bias_index + 2]
+        return a
 
     def H(self, x):
         J = np.zeros((2, len(x)))
         J[:, POS] = angles_jacobian(self.Rwa.T @ (x[POS] - self.s)) @ self.Rwa.T
+        if self.bias_index is not None:
+            J[:, self.bias_index:self.bias_index + 2] = np.eye(2)
         return J
 
 

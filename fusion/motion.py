@@ -26,6 +26,11 @@ class ProcessNoise:
       walk added to the VO prediction (what the level-body assumption and VO's own covariance miss);
     - ``scale_std_per_sqrt_s`` [1/sqrt(s)]: random walk of the VO scale state;
     - ``clock_std_m_per_sqrt_s`` [m/sqrt(s)]: random walk of the clock-bias state;
+    - ``aoa_bias_std_rad`` [rad]: stationary stds of the AoA-bias states, in state order (one
+      per state; empty: none), and ``aoa_bias_time_s`` [s] their correlation time: each is a
+      first-order Gauss-Markov process, ``b' = exp(-dt/tau) b + w``,
+      ``Var w = sigma^2 (1 - exp(-2 dt/tau))`` (an array calibration error seen from a moving
+      UE: constant in the array, but a function of the look direction);
     - ``decouple_vertical``: drop the correlation between the vertical and the horizontal part
       of each VO step's translation error. The state is a level body on a road, whose height
       is its own process (and often aided by the known road height); a monocular VO's steps
@@ -42,6 +47,8 @@ class ProcessNoise:
     scale_std_per_sqrt_s: float = 3e-3
     clock_std_m_per_sqrt_s: float = 0.0
     decouple_vertical: bool = True
+    aoa_bias_std_rad: tuple[float, ...] = ()
+    aoa_bias_time_s: float = 10.0
 
 
 def heading_change(rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +197,10 @@ def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: Process
     Q[np.ix_(ir, ir)] = W / T ** 2
     Q[POS, POS] += np.eye(3) * q.pos_std_m_per_sqrt_s ** 2 * dt
     Q[YAW, YAW] += q.yaw_std_rad_per_sqrt_s ** 2 * dt
-    _add_bias_noise(Q, dt, q)
+    _add_bias_noise(Q, F, dt, q)
+    nb = len(q.aoa_bias_std_rad)
+    if nb:
+        xn[n - nb:] = np.diag(F)[n - nb:] * x[n - nb:]
     return xn, F, Q
 
 
@@ -204,8 +214,9 @@ def predict_cv(x: np.ndarray, dt: float, q: ProcessNoise) -> tuple[np.ndarray, n
     F = np.eye(n)
     F[POS, VEL] = np.eye(3) * dt
     F[YAW, YAW_RATE] = dt
-    xn = F @ x
     Q = np.zeros((n, n))
+    _add_bias_noise(Q, F, dt, q)
+    xn = F @ x
     for (ip, iv), sig in zip(((0, 4), (1, 5), (2, 6), (YAW, YAW_RATE)),
                              (q.accel_std_mps2, q.accel_std_mps2, q.vertical_accel_std_mps2,
                               q.yaw_accel_std_radps2)):
@@ -213,11 +224,18 @@ def predict_cv(x: np.ndarray, dt: float, q: ProcessNoise) -> tuple[np.ndarray, n
         Q[ip, ip] = s2 * dt ** 3 / 3
         Q[ip, iv] = Q[iv, ip] = s2 * dt ** 2 / 2
         Q[iv, iv] = s2 * dt
-    _add_bias_noise(Q, dt, q)
     return xn, F, Q
 
 
-def _add_bias_noise(Q: np.ndarray, dt: float, q: ProcessNoise) -> None:
+def _add_bias_noise(Q: np.ndarray, F: np.ndarray, dt: float, q: ProcessNoise) -> None:
+    """Add the scale and clock random walks and the AoA-bias Gauss-Markov processes (the last
+    ``len(q.aoa_bias_std_rad)`` states; their decay goes into ``F``) over ``dt`` [s]."""
+    n, nb = Q.shape[0], len(q.aoa_bias_std_rad)
     Q[SCALE, SCALE] += q.scale_std_per_sqrt_s ** 2 * dt
-    if Q.shape[0] > SCALE + 1:
+    if n - nb > SCALE + 1:
         Q[SCALE + 1, SCALE + 1] += q.clock_std_m_per_sqrt_s ** 2 * dt
+    if nb:
+        a = np.exp(-dt / q.aoa_bias_time_s)
+        j = np.arange(n - nb, n)
+        F[j, j] = a
+        Q[j, j] += np.asarray(q.aoa_bias_std_rad, float) ** 2 * (1.0 - a * a)

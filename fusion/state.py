@@ -9,7 +9,10 @@
   carried by the constant-velocity fallback when VO drops out;
 - ``scale`` [-]: monocular VO scale correction, metric translation = ``scale * VO translation``
   (so it converges to ``1 / lambda`` for a VO whose translations are ``lambda`` times too long);
-- ``clock`` [m]: UE clock bias as a range ``c * b`` (only with TDoA), shared by all base stations.
+- ``clock`` [m]: UE clock bias as a range ``c * b`` (only with TDoA), shared by all base stations;
+- ``b_theta_j, b_phi_j`` [rad]: the AoA bias of base station ``j`` (zenith, azimuth; only where
+  the measurements carry a persistent part, e.g. an array's calibration error, constant over a
+  run): first-order Gauss-Markov states (:class:`fusion.motion.ProcessNoise`), after the clock.
 """
 
 from __future__ import annotations
@@ -31,17 +34,26 @@ NAMES = ("p_x", "p_y", "p_z", "yaw", "v_x", "v_y", "v_z", "yaw_rate", "scale", "
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Which optional states exist. ``dim`` is 9, or 10 with the clock-bias state."""
+    """Which optional states exist: the clock bias, and AoA bias pairs for ``aoa_bias`` base
+    stations. ``dim`` is 9, plus 1 with the clock, plus 2 per AoA-bias base station."""
 
     clock: bool = False
+    aoa_bias: int = 0
 
     @property
     def dim(self) -> int:
-        return 10 if self.clock else 9
+        return 9 + int(self.clock) + 2 * int(self.aoa_bias)
 
     @property
     def names(self) -> tuple[str, ...]:
-        return NAMES[:self.dim]
+        bias = tuple(f"b_{a}_{j}" for j in range(self.aoa_bias) for a in ("theta", "phi"))
+        return NAMES[:9 + int(self.clock)] + bias
+
+    def aoa_bias_index(self, j: int) -> int:
+        """Return the index of base station ``j``'s zenith bias (its azimuth bias follows)."""
+        if not 0 <= j < self.aoa_bias:
+            raise IndexError(f"no AoA-bias states for base station {j} ({self.aoa_bias} kept)")
+        return 9 + int(self.clock) + 2 * j
 
 
 def wrap_angle(a):

@@ -22,6 +22,7 @@ are there for it.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .gating import GateConfig, GateRecord, chi2_quantile
 from .motion import VOIncrements
@@ -91,29 +92,55 @@ def gate_vo_steps(vo: VOIncrements, gate: GateConfig,
 
 def without_rejected(vo: VOIncrements, records: list[GateRecord], gate: GateConfig,
                      long_step_factor: float = LONG_STEP_FACTOR) -> VOIncrements:
-    """Return ``vo`` as the filter takes it: the steps the gate rejected, and those whose own
-    translation std exceeds ``UNINFORMATIVE_FRACTION`` of their motion (and
-    ``UNINFORMATIVE_MIN_M``), marked invalid (the filter runs its constant-velocity model over
-    them), and the covariance of every step
-    longer than ``long_step_factor`` times the median step (frames dropped between its ends)
-    widened by what bounded accelerations could do unseen over it: translation std
-    ``a T^2 / 2`` per axis, rotation ``alpha T^2 / 2`` (``a``, ``alpha`` the gate's manoeuvre
-    allowances). A VO that lost track over a gap reports the motion it saw, often none."""
+    """Return ``vo`` as the filter takes it.
+
+    * A step the gate rejected is **replaced** by its reference (the last accepted step before
+      it) with rates held, ``T_k / T_r`` times its translation and rotation vector, and a
+      covariance that covers both hypotheses the gate could not tell apart from VO alone: the
+      reference's own covariance scaled, the manoeuvre allowance over the time between them,
+      and the outer product of the difference between the rejected step and its replacement
+      (a sharp real turn looks like a rotation glitch to a test on increments; the radio
+      decides later which it was, and the covariance must leave it room to). Without a
+      reference (the first steps) a rejected step is marked invalid (the filter's
+      constant-velocity model runs over it).
+    * A step whose own translation std exceeds ``UNINFORMATIVE_FRACTION`` of its motion (and
+      ``UNINFORMATIVE_MIN_M``) is marked invalid: it measures no motion, the constant-velocity
+      model says more (and a smoother would pile later corrections on it).
+    * The covariance of every step longer than ``long_step_factor`` times the median step
+      (frames dropped between its ends) is widened by what bounded accelerations could do
+      unseen over it: translation std ``a T^2 / 2`` per axis, rotation ``alpha T^2 / 2`` (``a``,
+      ``alpha`` the gate's manoeuvre allowances). A VO that lost track over a gap reports the
+      motion it saw, often none.
+    """
     valid = vo.valid.copy()
+    T_rel = vo.T_rel.copy()
+    cov = vo.cov.copy()
+    T = np.diff(vo.t_s)
+    ref = None
     for r in records:
-        if not r.accepted:
-            valid[r.measurement_id[1]] = False
-    # a step whose own translation std exceeds half its motion measures no motion: the
-    # constant-velocity model says more (and a smoother would pile later corrections on it)
+        k = r.measurement_id[1]
+        if r.accepted:
+            ref = k
+            continue
+        if ref is None:
+            valid[k] = False
+            continue
+        f = T[k] / T[ref]
+        rv_ref = Rotation.from_matrix(vo.T_rel[ref, :3, :3]).as_rotvec()
+        rv_k = Rotation.from_matrix(vo.T_rel[k, :3, :3]).as_rotvec()
+        T_new = np.eye(4)
+        T_new[:3, :3] = Rotation.from_rotvec(f * rv_ref).as_matrix()
+        T_new[:3, 3] = f * vo.T_rel[ref, :3, 3]
+        d = np.concatenate([vo.T_rel[k, :3, 3] - T_new[:3, 3], rv_k - f * rv_ref])
+        dt = 0.5 * (vo.t_s[k] + vo.t_s[k + 1]) - 0.5 * (vo.t_s[ref] + vo.t_s[ref + 1])
+        M = np.diag([(gate.vo_manoeuvre_accel_mps2 * dt * T[k]) ** 2] * 3
+                    + [(gate.vo_manoeuvre_yaw_accel_radps2 * dt * T[k]) ** 2] * 3)
+        T_rel[k] = T_new
+        cov[k] = f * f * vo.cov[ref] + M + np.outer(d, d)
     std = np.sqrt(np.linalg.eigvalsh(vo.cov[:, :3, :3])[:, -1])
     step = np.linalg.norm(vo.T_rel[:, :3, 3], axis=1)
     valid &= ~((std > UNINFORMATIVE_FRACTION * step) & (std > UNINFORMATIVE_MIN_M))
-    T = np.diff(vo.t_s)
-    cov = vo.cov
-    long = np.flatnonzero(T > long_step_factor * np.median(T))
-    if long.size:
-        cov = cov.copy()
-        for k in long:
-            cov[k, :3, :3] += np.eye(3) * (gate.vo_manoeuvre_accel_mps2 * T[k] ** 2 / 2) ** 2
-            cov[k, 3:, 3:] += np.eye(3) * (gate.vo_manoeuvre_yaw_accel_radps2 * T[k] ** 2 / 2) ** 2
-    return VOIncrements(vo.t_s, vo.T_rel, cov, valid)
+    for k in np.flatnonzero(T > long_step_factor * np.median(T)):
+        cov[k, :3, :3] += np.eye(3) * (gate.vo_manoeuvre_accel_mps2 * T[k] ** 2 / 2) ** 2
+        cov[k, 3:, 3:] += np.eye(3) * (gate.vo_manoeuvre_yaw_accel_radps2 * T[k] ** 2 / 2) ** 2
+    return VOIncrements(vo.t_s, T_rel, cov, valid)

@@ -563,18 +563,35 @@ class FusionProcessNoise(Strict):
     pos_std_m_per_sqrt_s: NonNegFloat = 0.02
     """Random walk added to each VO prediction [m/sqrt(s)] (what VO's covariance misses)."""
     yaw_std_rad_per_sqrt_s: NonNegFloat = 0.002
-    scale_std_per_sqrt_s: NonNegFloat = 3.0e-3
-    """Random walk of the monocular VO scale state [1/sqrt(s)]."""
+    scale_std_per_sqrt_s: NonNegFloat | None = None
+    """Random walk of the VO scale state [1/sqrt(s)]; None: by VO source
+    (:data:`SCALE_RW_BY_VO`: 3e-3 for the project's own VO methods, 1e-2 for a file)."""
     clock_std_m_per_sqrt_s: NonNegFloat = 0.0
     """Random walk of the clock-bias state [m/sqrt(s)] (TDoA with a synchronised UE clock)."""
     decouple_vertical: bool = True
     """Ignore the correlation of a VO step's vertical and horizontal errors (level-body model;
     keeps the road-height aiding from turning VO's vertical drift into forward error)."""
+    aoa_bias_time_s: PosFloat = 10.0
+    """Correlation time [s] of the AoA-bias states (Gauss-Markov), kept where the measurement
+    model reports a persistent AoA error (the signal model's element phase errors): an array's
+    calibration error is constant, but what it does to an angle changes as the UE's look
+    direction sweeps the array's pattern (a beamwidth of an 8 x 8 array, 0.25 rad, at 10 m/s
+    and 100 m takes about 2.5 s; at 300 m, 7.5 s)."""
 
 
 #: ``fusion.init.scale_std`` when not given, by ``vo.method`` (None: no VO section).
 SCALE_STD_BY_VO = {"geometric_stereo": 0.02, "emulated": 0.02, "clstm": 0.05, "deepvo": 0.05,
                    "geometric_mono": 0.05, "file": 0.1, None: 0.1}
+
+
+#: ``fusion.process_noise.scale_std_per_sqrt_s`` when not given, by ``vo.method``: the
+#: project's VO methods have a fixed scale source (stereo baseline, known camera height,
+#: training on the same camera), 3e-3/sqrt(s) (0.3 % per second, 1.9 % per 40 s); a file's
+#: provenance is unknown, and its scale may drift as a monocular VO's without a known height
+#: does (1e-2/sqrt(s), 6 % per 40 s: the monocular drift reported for KITTI, a few % per
+#: 100-400 m).
+SCALE_RW_BY_VO = {"geometric_stereo": 3e-3, "emulated": 3e-3, "clstm": 3e-3, "deepvo": 3e-3,
+                  "geometric_mono": 3e-3, "file": 1e-2, None: 3e-3}
 
 
 class FusionInit(Strict):

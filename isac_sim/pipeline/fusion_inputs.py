@@ -11,6 +11,7 @@ epoch, ``-2`` a position fix.
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -46,11 +47,33 @@ def _range_model(u: str, meas: RadioMeasurements, e: int, b: int):
     return (ToA if u == "toa" else TDoA)(meas.bs_pos_m[b], sd, source=src), np.array([z])
 
 
-def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int):
-    """Return ``(model, z)`` of an AoA/AoD of link ``(e, b)``, or None when it is not usable."""
+def aoa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
+    """Return ``(B, 2)`` the stationary stds [rad] of each base station's AoA bias (zenith,
+    azimuth): the median over the run of the persistent part the measurement model reports
+    (``bias_std_aoa_*``), or None when it reports none (every AoA error then white)."""
+    bt, bp = meas.bias_std_aoa_theta_rad, meas.bias_std_aoa_phi_rad
+    if bt is None or bp is None or not (np.nan_to_num(bt) > 0).any():
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # a base station never detected
+        out = np.stack([np.nanmedian(bt, axis=0), np.nanmedian(bp, axis=0)], axis=1)
+    fill = np.nanmedian(out) if np.isfinite(out).any() else 0.0
+    return np.where(np.isfinite(out), out, fill)
+
+
+def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int, bias_index: int | None = None):
+    """Return ``(model, z)`` of an AoA/AoD of link ``(e, b)``, or None when it is not usable.
+    With ``bias_index`` (AoA only) the AoA's persistent part is the state there, so the
+    model's noise is the rest (the reported covariance less the bias variances)."""
     zz = np.array([getattr(meas, f"{u}_theta_rad")[e, b], getattr(meas, f"{u}_phi_rad")[e, b]])
-    C = _angle_cov(getattr(meas, f"std_{u}_theta_rad")[e, b],
-                   getattr(meas, f"std_{u}_phi_rad")[e, b], getattr(meas, f"corr_{u}")[e, b])
+    s_t, s_p = getattr(meas, f"std_{u}_theta_rad")[e, b], getattr(meas, f"std_{u}_phi_rad")[e, b]
+    if bias_index is not None:
+        floor = 1e-3 * min(s_t, s_p) if np.isfinite(min(s_t, s_p)) else 0.0
+        s_t = np.sqrt(max(s_t ** 2 - np.nan_to_num(meas.bias_std_aoa_theta_rad[e, b]) ** 2,
+                          floor ** 2))
+        s_p = np.sqrt(max(s_p ** 2 - np.nan_to_num(meas.bias_std_aoa_phi_rad[e, b]) ** 2,
+                          floor ** 2))
+    C = _angle_cov(s_t, s_p, getattr(meas, f"corr_{u}")[e, b])
     # An estimate at the array's end-fire edge (e.g. a path from behind the panel, mirrored by
     # the planar array) has an unobservable azimuth: its std runs to 1e13 rad, which carries no
     # information and makes S singular.
@@ -59,12 +82,14 @@ def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int):
         return None
     src = meas.bs_names[b]
     s = meas.bs_pos_m[b]
-    return (AoA(s, meas.bs_rot[b], C, source=src) if u == "aoa" else AoD(s, C, source=src)), zz
+    return (AoA(s, meas.bs_rot[b], C, source=src, bias_index=bias_index) if u == "aoa"
+            else AoD(s, C, source=src)), zz
 
 
 def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
                        known_z: float | None = None, height_std_m: float | None = None,
-                       nlos_prior: np.ndarray | None = None
+                       nlos_prior: np.ndarray | None = None,
+                       aoa_bias_base: int | None = None
                        ) -> tuple[list[Measurement], np.ndarray]:
     """Return per-link measurements and their ``(epoch, bs)`` ids ``(M, 2)``.
 
@@ -74,6 +99,8 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
     measurement per epoch is added (id ``(epoch, -1)``). ``nlos_prior (E, B)``: each link's
     prior NLOS probability from the receiver's observables (the radio stage's
     ``fixes.fault_prob``), carried by its measurements for the filter's link test.
+    ``aoa_bias_base``: the state index of base station 0's AoA-bias pair (base station ``b``'s
+    at ``aoa_bias_base + 2 b``); None: no bias states.
     """
     for u in use:
         if u not in ("toa", "tdoa", "aoa", "aod"):
@@ -84,8 +111,9 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
         t = float(meas.t_s[e])
         for b in np.flatnonzero(meas.valid[e]):
             for u in use:
+                bi = None if aoa_bias_base is None or u != "aoa" else aoa_bias_base + 2 * int(b)
                 got = _range_model(u, meas, e, b) if u in ("toa", "tdoa") else \
-                    _angle_model(u, meas, e, b)
+                    _angle_model(u, meas, e, b, bi)
                 if got is None:
                     continue
                 p = None if nlos_prior is None or not np.isfinite(nlos_prior[e, b]) \

@@ -147,7 +147,8 @@ class GeometricModel(MeasurementModel):
             k_factor_db=feats["k_factor_db"],
             first_to_strongest_db=feats["first_to_strongest_db"],
             delay_spread_s=feats["delay_spread_s"], angle_spread_rad=feats["angle_spread_rad"],
-            los_snr_ref_db=mask(los_ref), carrier_hz=float(radio.frequency_hz))
+            los_snr_ref_db=mask(los_ref), carrier_hz=float(radio.frequency_hz),
+            link_power_db=mask(feats["link_power_db"]))
 
 
 def los_snr_ref_db(radio, lb: LinkBudget, aoa_theta, aoa_phi, aod_theta, aod_phi) -> np.ndarray:

@@ -63,6 +63,13 @@ class RadioMeasurements:
     delay_spread_s: np.ndarray | None = None         # (E, B) RMS delay spread of detected paths [s]
     angle_spread_rad: np.ndarray | None = None       # (E, B) angle spread at the BS [rad]
     los_snr_ref_db: np.ndarray | None = None         # (E, B) free-space LOS SNR at 1 m [dB]
+    # (E, B) the link's received power: every detected path's post-processing power over the
+    # thermal noise, summed (each path beamformed towards itself; an RSRP-like figure) [dB]
+    link_power_db: np.ndarray | None = None
+    # (E, B) the part of the AoA stds [rad] that is a bias constant over the run (an array's
+    # calibration error: the same draw at every epoch), which a filter must not average away
+    bias_std_aoa_theta_rad: np.ndarray | None = None
+    bias_std_aoa_phi_rad: np.ndarray | None = None
     carrier_hz: float | None = None                  # carrier frequency [Hz]
 
     @property

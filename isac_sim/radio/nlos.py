@@ -14,10 +14,17 @@ estimator gives):
 * ``angle_spread_rad``: power-weighted angle spread at the BS array, ``sqrt(2 (1 - |R|))`` with
   ``R`` the power-weighted mean of the paths' unit direction vectors (the RMS angle for small
   spreads; the circular spread of 3GPP TR 25.996 Annex A generalised to 3-D) [rad];
+* ``link_power_db``: the link's received power, every detected path's post-processing power
+  over the thermal noise summed (each path beamformed towards itself; RSRP-like) [dB];
 * ``los_snr_ref_db``: the post-processing SNR a free-space line-of-sight path would have at
   1 m along the measured angles (transmit power, noise, processing and array gains and the
-  element patterns the receiver knows) [dB], so the **excess loss** of the first path over
-  free space at the measured range ``d`` is ``L_ex = los_snr_ref_db - 20 log10(d) - snr_db``.
+  element patterns the receiver knows) [dB], so the **excess loss** of the link over
+  free space at the measured range ``d`` is ``L_ex = los_snr_ref_db - 20 log10(d) -
+  link_power_db``. The link's total power, not its first path's: the TR 38.901 path-loss
+  models describe the total, and a line of sight merged with its ground bounce in one
+  resolution cell fades as a two-ray channel does, so a first path alone can sit 20 dB below
+  free space on a clear line of sight while the two together do not. The power is referred
+  to the thermal noise, not to the fit's residual, which unresolved paths raise.
 
 Path powers are estimated, not known: each detected path's post-processing SNR ``g`` is
 observed as ``|sqrt(g) + w|^2`` with ``w ~ CN(0, 1)`` (the ML amplitude estimate of one path in
@@ -33,8 +40,9 @@ the line of sight (NLOS: a biased range and a wrong angle), by Bayes' rule from
    LOS ``L_ex ~ N(PL_LOS - FSPL, 4 dB)``, NLOS ``L_ex ~ N(PL_NLOS - FSPL, 7.82 dB)`` with
    ``PL_LOS = 32.4 + 21 log10 d_3D + 20 log10 f_GHz``,
    ``PL_NLOS = max(PL_LOS, 22.4 + 35.3 log10 d_3D + 21.3 log10 f_GHz - 0.3 (h_UT - 1.5))``,
-   ``FSPL = 20 log10(4 pi d_3D f / c)``. (The NLOS model is the total power over all paths;
-   the first path alone carries less, so the rule errs towards NLOS, the safe side.)
+   ``FSPL = 20 log10(4 pi d_3D f / c)`` (both models are of the total power over all paths,
+   the quantity ``link_power_db`` measures; the detected paths miss the ones below the
+   threshold, so the rule errs slightly towards NLOS, the safe side).
 
 The posterior is clipped to ``[min_fault_prob, 1 - min_fault_prob]``: the models are not
 exact, and a link that looks like line of sight can still be a strong specular reflection
@@ -102,7 +110,8 @@ def multipath_features(epoch: np.ndarray, bs: np.ndarray, tau_s: np.ndarray,
     directions at the BS; ``shape`` ``(E, B)``; ``threshold_lin`` the detection threshold
     (linear SNR): the K-factor's "rest" is at least that much, since a path just below it
     would go unseen. Returns ``(E, B)`` arrays (NaN without a detected path):
-    ``first_to_strongest_db``, ``k_factor_db``, ``delay_spread_s``, ``angle_spread_rad``.
+    ``first_to_strongest_db``, ``k_factor_db``, ``delay_spread_s``, ``angle_spread_rad`` and
+    ``link_power_db``, the detected paths' powers summed [dB].
     """
     E, B = shape
     lin = epoch.astype(np.int64) * B + bs.astype(np.int64)
@@ -126,7 +135,7 @@ def multipath_features(epoch: np.ndarray, bs: np.ndarray, tau_s: np.ndarray,
         rest = np.maximum(tot - p1, threshold_lin)
         out = dict(first_to_strongest_db=10 * np.log10(p1 / pmax),
                    k_factor_db=10 * np.log10(p1 / rest),
-                   delay_spread_s=ds, angle_spread_rad=asp)
+                   delay_spread_s=ds, angle_spread_rad=asp, link_power_db=10 * np.log10(tot))
     return {k: np.where(has, v, np.nan).reshape(E, B) for k, v in out.items()}
 
 
@@ -152,12 +161,14 @@ def umi_excess_loss_means_db(d3d_m: np.ndarray, frequency_hz: float, ue_height_m
 
 
 def excess_loss_db(meas: RadioMeasurements, range_m: np.ndarray) -> np.ndarray:
-    """Return ``L_ex (E, B)`` [dB] of every link's first path at ranges ``range_m (E, B)`` (NaN
-    where the measurement model gives no ``los_snr_ref_db``)."""
+    """Return ``L_ex (E, B)`` [dB] of every link at ranges ``range_m (E, B)``: of its received
+    power ``link_power_db`` where the model gives it, else of its first path's ``snr_db``
+    (NaN where the measurement model gives no ``los_snr_ref_db``)."""
     if meas.los_snr_ref_db is None:
         return np.full(meas.valid.shape, np.nan)
+    p = meas.link_power_db if meas.link_power_db is not None else meas.snr_db
     with np.errstate(divide="ignore", invalid="ignore"):
-        return meas.los_snr_ref_db - 20 * np.log10(np.maximum(range_m, 1.0)) - meas.snr_db
+        return meas.los_snr_ref_db - 20 * np.log10(np.maximum(range_m, 1.0)) - p
 
 
 def fault_probability(meas: RadioMeasurements, ue_pos_m: np.ndarray | None = None, *,

@@ -19,7 +19,7 @@ from isac_sim.camera.model import mount_transform
 from isac_sim.geometry import InputError, Trajectory, pose_from_xyz_yaw, se3_inv, sionna_rotation
 from isac_sim.metrics import compare
 from isac_sim.pipeline.context import RunContext
-from isac_sim.pipeline.fusion import fusion_stage
+from isac_sim.pipeline.fusion import fusion_stage, process_noise
 from isac_sim.pipeline.fusion_inputs import MAX_ANGLE_STD_RAD, tight_measurements
 from isac_sim.pipeline.radio import RadioResult, radio_trajectory
 from isac_sim.pipeline.scoring import consistency, gate_scores, vo_step_nees
@@ -27,7 +27,8 @@ from isac_sim.pipeline.vo import (VOStageResult, chain_body, scale_covariance,
                                   vo_increments_from_camera, vo_stage)
 from isac_sim.radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
 from isac_sim.radio.models import aoa_local, range_m
-from isac_sim.scenario import CameraMount, FusionProcessNoise, parse_scenario
+from isac_sim.scenario import (SCALE_RW_BY_VO, CameraMount, FusionConfig, FusionProcessNoise,
+                               parse_scenario)
 
 BS = np.array([[-20.0, -30.0, 20.0], [60.0, -25.0, 25.0], [20.0, 50.0, 18.0]])
 ROT = np.stack([sionna_rotation(np.arctan2(10 - p[1], 20 - p[0]), np.deg2rad(5), 0.0) for p in BS])
@@ -234,4 +235,15 @@ def test_vo_step_nees_is_six_for_a_calibrated_vo_and_scales_with_overconfidence(
 
 
 def test_schema_process_noise_mirrors_the_library_defaults():
-    assert FusionProcessNoise().model_dump() == asdict(ProcessNoise())
+    schema, lib = FusionProcessNoise().model_dump(), asdict(ProcessNoise())
+    # set by the pipeline, not the user: the scale walk by VO source, the AoA-bias stds from the
+    # measurements
+    assert schema.pop("scale_std_per_sqrt_s") is None
+    assert lib.pop("aoa_bias_std_rad") == ()
+    assert lib.pop("scale_std_per_sqrt_s") == SCALE_RW_BY_VO["clstm"]
+    assert schema == lib
+    cfg = FusionConfig()
+    for method in SCALE_RW_BY_VO:
+        q = process_noise(cfg, method)
+        assert q.scale_std_per_sqrt_s == SCALE_RW_BY_VO[method]
+    assert process_noise(cfg, "clstm", np.full((2, 2), 0.01)).aoa_bias_std_rad == (0.01,) * 4

@@ -341,3 +341,74 @@ def test_cfar_threshold_gives_the_false_alarm_rate_on_noise():
     tau, _ = extract_ml(z, 1e6, threshold=cfar_threshold(K, 1e-2), max_paths=2,
                         tau_start_s=0.0)
     assert 0.005 < np.isfinite(tau[:, 0]).mean() < 0.017     # 1e-2 within ~2 sigma
+
+
+def test_link_power_counts_unresolved_paths_against_the_thermal_floor():
+    # LOS and a ground bounce 0.3 resolution cells apart, 45 + 43 dB post-processing: whether
+    # the fit separates them or leaves a residual (which raises the disturbance behind the
+    # stds), the link's received power (the NLOS prior's observable) is that of both paths
+    # over the thermal noise
+    grid, arr = PilotGrid(256, 400e6, 2), ArrayConfig(rows=4, cols=4)
+    sig = SignalConfig(false_alarm_prob=1e-4)
+    rng = np.random.default_rng(2)
+    L, K, M = 100, grid.num_pilots, arr.num_elements
+    s = 10 ** (45.0 / 10) / (K * M)
+    amp = np.sqrt(s) * np.exp(1j * rng.uniform(-np.pi, np.pi, (L, 2))) * np.array([1.0, 0.8])
+    tau = np.stack([np.full(L, 300e-9), np.full(L, 300e-9 + 0.3 / 400e6)], 1)
+    k = angles_to_k(np.full((L, 2), 1.5), np.full((L, 2), 0.2))
+    q = angles_to_k(np.full((L, 2), 1.4), np.full((L, 2), -0.3))
+    Y = synthesize(amp, tau, k, q, grid, element_yz(4, 4, 0.5), element_yz(1, 1, 0.5), rng)
+    r = estimate_links(Y, grid, arr, UE1, sig, cfar_threshold(K * sig.delay_beams, 1e-4), -10e-9)
+    assert r["valid"].all()
+    total_db = 45.0 + 10 * np.log10(1 + 0.8 ** 2)
+    p_db = 10 * np.log10(r["power_post"])
+    assert np.median(p_db) == pytest.approx(total_db, abs=1.0)
+    assert np.percentile(p_db, 10) > total_db - 3.0
+    assert np.all(r["power_post"] >= r["snr_post"])
+
+
+def test_first_delay_std_is_the_crlb_with_the_other_paths_as_nuisance():
+    from isac_sim.radio.signal.delay import centred_freqs, joint_refine
+    from isac_sim.radio.signal.estimate import _first_delay_std
+    K, df = 128, 200e6 / 128
+    f = centred_freqs(K, df)
+    # one component: the single-path bound
+    a = np.array([[10 ** (30 / 20) / np.sqrt(K)]])
+    s1 = _first_delay_std(f, np.array([[100e-9]]), a, np.array([0]), np.array([1.0]))
+    assert s1[0] == pytest.approx(crlb.pilot_delay_std_s(np.abs(a[0, 0]) ** 2, f), rel=1e-9)
+    # a second one 0.6 cells later: the ML estimate's spread (Monte Carlo, started at the truth)
+    # matches the bound with it as a nuisance, twice the single-path one
+    tau = np.array([100e-9, 100e-9 + 0.6 / (K * df)])
+    amp = np.array([1.0, 0.8 * np.exp(2.0j)]) * 10 ** (35 / 20) / np.sqrt(K)
+    rng = np.random.default_rng(4)
+    L = 400
+    z = np.tile(np.exp(-2j * np.pi * f[:, None] * tau[None, :]) @ amp, (L, 1))
+    z = z + (rng.standard_normal((L, K)) + 1j * rng.standard_normal((L, K))) / np.sqrt(2)
+    t_hat, _ = joint_refine(z, f, np.tile(tau, (L, 1)), iterations=20)
+    bound = _first_delay_std(f, tau[None], amp[None], np.array([0]), np.array([1.0]))[0]
+    single = crlb.pilot_delay_std_s(np.abs(amp[0]) ** 2, f)
+    assert bound > 1.5 * single
+    assert np.std(t_hat[:, 0]) == pytest.approx(bound, rel=0.15)
+
+
+def test_element_phase_errors_are_in_the_reported_aoa_std_and_flagged_as_persistent():
+    # strong LOS (calibration dominates the noise), a new phase-error draw per run: over runs the
+    # angle errors scale with the reported std, whose persistent part is the calibration term
+    ue = _ue(10)
+    tab = _table(ue, los_db=-85.0)
+    zt, zp = [], []
+    for seed in range(24):
+        m = measure_signal(tab, _radio(element_phase_error_std_rad=0.2),
+                           np.random.default_rng(100 + seed))
+        assert m.valid.all()
+        assert np.all(m.bias_std_aoa_theta_rad <= m.std_aoa_theta_rad)
+        assert np.all(m.bias_std_aoa_phi_rad <= m.std_aoa_phi_rad)
+        assert np.median(m.bias_std_aoa_theta_rad / m.std_aoa_theta_rad) > 0.8  # it dominates
+        for b in range(2):
+            th, ph = _angles((ue - tab.bs_pos_m[b]) @ tab.bs_rot[b])
+            zt.append((m.aoa_theta_rad[:, b] - th) / m.std_aoa_theta_rad[:, b])
+            zp.append((m.aoa_phi_rad[:, b] - ph) / m.std_aoa_phi_rad[:, b])
+    for z in (np.concatenate(zt), np.concatenate(zp)):
+        assert 0.7 < np.sqrt(np.mean(z ** 2)) < 1.3
+    clean = measure_signal(tab, _radio(), np.random.default_rng(1))
+    assert np.all(clean.bias_std_aoa_theta_rad == 0)

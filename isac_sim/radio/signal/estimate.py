@@ -114,7 +114,9 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     u_bs0, v_bs0 = ub[beams[:, 0]], vb[beams[:, 0]]
     res = dict(valid=ok, tau=np.full(L, np.nan), theta_bs=np.full(L, np.nan),
                phi_bs=np.full(L, np.nan), theta_ue=np.full(L, np.nan),
-               phi_ue=np.full(L, np.nan), snr_post=np.zeros(L), k_factor_db=np.full(L, np.nan),
+               phi_ue=np.full(L, np.nan), snr_post=np.zeros(L), power_post=np.zeros(L),
+               std_tau=np.full(L, np.nan), snr_elem_bs=np.zeros(L),
+               k_factor_db=np.full(L, np.nan),
                num_paths=np.isfinite(taus).sum(axis=1))  # in the first-path beam
     th0, ph0 = uv_to_angles(u_bs0, v_bs0)
     res.update(beam_theta_bs=th0, beam_phi_bs=ph0)
@@ -125,58 +127,140 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     f = centred_freqs(K, grid.pilot_spacing_hz)
     tau_i, j1i = taus[i], j1[i]
     # --- 4. spatial signature of the first path: LS over every detected delay
-    D = _basis(f, tau_i)                                                 # (n, K, P)
-    G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + 1e-9 * K * np.eye(D.shape[2])
-    DhY = np.einsum("lkn,lkm->lnm", np.conj(D).astype(np.complex64), Yf[i]).astype(complex)
-    Sg = np.linalg.solve(G, DhY)                                         # (n, P, M Mu)
-    s1 = Sg[np.arange(len(i)), j1i].reshape(len(i), M, Mu)
-    # K-factor from the components' total received power over all elements (beam-independent)
-    p_all = np.sum(np.abs(Sg) ** 2, axis=-1) * np.isfinite(tau_i)
-    p1 = p_all[np.arange(len(i)), j1i]
+    q_beams = (_REFINE_OVERSAMPLING * arr.rows) * (_REFINE_OVERSAMPLING * arr.cols)
+    gamma_ang = cfar_threshold(q_beams, sig.false_alarm_prob)
+
+    def signature(tau, j):
+        """The first path's (component ``j``) spatial signature by LS over the delays
+        ``tau``, its angles, beams, the components' powers and its per-element SNR."""
+        n = len(tau)
+        D = _basis(f, tau)                                               # (n, K, P)
+        G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + 1e-9 * K * np.eye(D.shape[2])
+        DhY = np.einsum("lkn,lkm->lnm", np.conj(D).astype(np.complex64),
+                        Yf[i]).astype(complex)
+        Sg = np.linalg.solve(G, DhY)                                     # (n, P, M Mu)
+        s1 = Sg[np.arange(n), j].reshape(n, M, Mu)
+        # components' total received power over all elements (beam-independent)
+        p_all = np.sum(np.abs(Sg) ** 2, axis=-1) * np.isfinite(tau)
+        s_bs = np.einsum("lmn,ln->lm", s1, np.conj(w_ue[i]))
+        # noise variance of the LS signature per element: diag((D^H D)^-1) of the first
+        # path (1/K alone; more where another component shares its delay cell)
+        nv = np.real(np.linalg.inv(G)[np.arange(n), j, j])
+        U, V, Gs = extract_angles(s_bs, bs_yz, arr.rows, arr.cols, arr.spacing_wavelengths,
+                                  noise_var=nv, threshold=gamma_ang, max_sources=2,
+                                  oversampling=_REFINE_OVERSAMPLING)
+        # the first path's direction: the strongest plane wave at its delay (a second one in
+        # the same delay cell, e.g. a ground bounce, is fitted jointly so it does not bias it)
+        js = np.argmax(np.abs(Gs), axis=1)
+        u1, v1 = U[np.arange(n), js], V[np.arange(n), js]
+        a1 = steering(bs_yz, _k_of_uv(u1, v1)) / np.sqrt(M)
+        ue = (np.full(n, np.nan), np.full(n, np.nan))
+        if Mu > 1:
+            s_ue = np.einsum("lmn,lm->ln", s1, np.conj(a1))
+            uu1, vu1 = coarse_uv(s_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
+                                 _REFINE_OVERSAMPLING)
+            uu1, vu1, _ = refine_uv(s_ue, ue_yz, uu1, vu1, fix_u=ua.cols == 1,
+                                    fix_v=ua.rows == 1)
+            b1 = steering(ue_yz, _k_of_uv(uu1, vu1)) / np.sqrt(Mu)
+            ue = uv_to_angles(uu1, vu1)
+        else:
+            b1 = np.ones((n, 1))
+        # the plane wave's per-element SNR in the signature: |gain|^2 / nv (thermal noise 1)
+        snr_elem = np.abs(Gs[np.arange(n), js]) ** 2 / np.maximum(nv, 1e-300)
+        return dict(u1=u1, v1=v1, a1=a1, b1=b1, ue=ue, p_all=p_all, nv=nv, snr_elem=snr_elem)
+
+    sg = signature(tau_i, j1i)
+    a1, b1 = sg["a1"], sg["b1"]
+    # --- 5. re-beamform towards the first path and extract the components again there: in
+    # the beam where the first path is strongest, a path merged with it in another beam (a
+    # ground bounce, a reflection off the next wall) separates, and a first path taken from a
+    # weaker beam is re-estimated with full gain. The component nearest the selected first
+    # path (within half a resolution cell) is the first path; without one, its delay is
+    # refined alone with the other components subtracted.
+    z1 = _combine(Yf[i], a1, b1)
+    r_i = np.arange(len(i))
+    t_sel = tau_i[r_i, j1i]
+    cell = 1.0 / (K * grid.pilot_spacing_hz)
+    c = ls_amplitudes(z1, f, tau_i)
+    D = _basis(f, tau_i)
+    others = np.einsum("lkn,ln->lk", D, c) - D[r_i, :, j1i] * c[r_i, j1i, None]
+    t1 = newton_delay(z1 - others, f, t_sel)
+    tau_i = tau_i.copy()
+    tau_i[r_i, j1i] = t1
+    # the extraction's threshold is on the disturbance floor left by the sweep's components
+    # (thermal unless phase-noise ICI raises it: ICI is no path)
+    c = ls_amplitudes(z1, f, tau_i)
+    floor = np.sum(np.abs(z1 - np.einsum("lkn,ln->lk", _basis(f, tau_i), c)) ** 2, axis=1) \
+        / np.maximum(K - np.isfinite(tau_i).sum(axis=1), 1)
+    t_b = np.full((len(i), sig.max_paths), np.nan)
+    for lvl in np.unique(np.ceil(np.log2(np.maximum(floor, 1.0)))):
+        rows = np.flatnonzero(np.ceil(np.log2(np.maximum(floor, 1.0))) == lvl)
+        t_b[rows], _ = extract(z1[rows], grid.pilot_spacing_hz, threshold=gamma * 2.0 ** lvl,
+                               max_paths=sig.max_paths, tau_start_s=tau_start_s,
+                               oversampling=sig.delay_oversampling)
+    dist = np.where(np.isfinite(t_b), np.abs(t_b - t_sel[:, None]), np.inf)
+    jn = np.argmin(dist, axis=1)
+    near = dist[r_i, jn] < 0.5 * cell
+    # the final components: this beam's, plus the sweep beam's that it does not see (paths
+    # from other directions, attenuated here, still leak into the LS signature if left out)
+    seen = np.any(np.abs(tau_i[:, :, None] - t_b[:, None, :]) < 0.5 * cell, axis=2)
+    extra = np.where(near[:, None] & ~seen, tau_i, np.nan)
+    tau_fit = np.concatenate([np.where(near[:, None], t_b, np.nan), extra], axis=1)
+    tau_fit[~near, :tau_i.shape[1]] = tau_i[~near]
+    j_first = np.where(near, jn, j1i)
+    t1 = tau_fit[r_i, j_first]
+    # --- 6. the first path's amplitude, disturbance and delay bound in the beam towards it
+    # (its angles stay those of step 4: a second signature fit over this beam's components
+    # was tried and biased the azimuth of links with a reflection half a beamwidth away)
+    c = ls_amplitudes(z1, f, tau_fit)
+    # disturbance power per pilot from the fit residual: the thermal floor (1) unless phase
+    # noise ICI or unresolved residue raise it, which then lowers the SNR behind the stds
+    n_fit = np.isfinite(tau_fit).sum(axis=1)
+    resid = z1 - np.einsum("lkn,ln->lk", _basis(f, tau_fit), c)
+    s2 = np.maximum(1.0, np.sum(np.abs(resid) ** 2, axis=1) / np.maximum(K - n_fit, 1))
+    c1 = c[r_i, j_first]
+    p_all = sg["p_all"]                  # the sweep beam's components (step 4), first = j1i
+    p1 = p_all[r_i, j1i]
     rest = p_all.sum(axis=1) - p1
     with np.errstate(divide="ignore"):
         res["k_factor_db"][i] = np.where(rest > 0, 10 * np.log10(p1 / np.where(rest > 0, rest,
                                                                               1.0)), np.inf)
-    s_bs = np.einsum("lmn,ln->lm", s1, np.conj(w_ue[i]))
-    # noise variance of the LS signature per element: diag((D^H D)^-1) of the first path
-    nv = np.real(np.linalg.inv(G)[np.arange(len(i)), j1i, j1i])
-    q_beams = (_REFINE_OVERSAMPLING * arr.rows) * (_REFINE_OVERSAMPLING * arr.cols)
-    U, V, Gs = extract_angles(s_bs, bs_yz, arr.rows, arr.cols, arr.spacing_wavelengths,
-                              noise_var=nv, threshold=cfar_threshold(q_beams,
-                                                                     sig.false_alarm_prob),
-                              max_sources=2, oversampling=_REFINE_OVERSAMPLING)
-    # the first path's direction: the strongest plane wave at its delay (a second one in the
-    # same delay cell, e.g. a ground bounce, is fitted jointly so it does not bias it)
-    js = np.argmax(np.abs(Gs), axis=1)
-    u1, v1 = U[np.arange(len(i)), js], V[np.arange(len(i)), js]
-    a1 = steering(bs_yz, _k_of_uv(u1, v1)) / np.sqrt(M)
-    if Mu > 1:
-        s_ue = np.einsum("lmn,lm->ln", s1, np.conj(a1))
-        uu1, vu1 = coarse_uv(s_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
-                             _REFINE_OVERSAMPLING)
-        uu1, vu1, _ = refine_uv(s_ue, ue_yz, uu1, vu1, fix_u=ua.cols == 1, fix_v=ua.rows == 1)
-        b1 = steering(ue_yz, _k_of_uv(uu1, vu1)) / np.sqrt(Mu)
-        res["theta_ue"][i], res["phi_ue"][i] = uv_to_angles(uu1, vu1)
-    else:
-        b1 = np.ones((len(i), 1))
-    # --- 5. re-beamform towards the first path, refine its delay with the rest subtracted
-    z1 = _combine(Yf[i], a1, b1)
-    c = ls_amplitudes(z1, f, tau_i)
-    r_i = np.arange(len(i))
-    others = np.einsum("lkn,ln->lk", D, c) - D[r_i, :, j1i] * c[r_i, j1i, None]
-    t1 = newton_delay(z1 - others, f, tau_i[r_i, j1i])
-    tau_i = tau_i.copy()
-    tau_i[r_i, j1i] = t1
-    c = ls_amplitudes(z1, f, tau_i)
-    # disturbance power per pilot from the fit residual: the thermal floor (1) unless phase
-    # noise ICI or unresolved residue raise it, which then lowers the SNR behind the stds
-    n_fit = np.isfinite(tau_i).sum(axis=1)
-    resid = z1 - np.einsum("lkn,ln->lk", _basis(f, tau_i), c)
-    s2 = np.maximum(1.0, np.sum(np.abs(resid) ** 2, axis=1) / np.maximum(K - n_fit, 1))
     res["tau"][i] = t1
-    res["snr_post"][i] = K * np.abs(c[r_i, j1i]) ** 2 / s2
+    res["snr_post"][i] = K * np.abs(c1) ** 2 / s2
+    rest_frac = np.where(p1 > 0, rest / np.where(p1 > 0, p1, 1.0), 0.0)
+    res["power_post"][i] = K * np.abs(c1) ** 2 * (1.0 + rest_frac)
+    res["std_tau"][i] = _first_delay_std(f, tau_fit, c, j_first, s2)
+    # per-element SNR behind the AoA bound: the signature's, over the disturbance
+    res["snr_elem_bs"][i] = sg["snr_elem"] / s2
+    u1, v1 = sg["u1"], sg["v1"]
+    res["theta_ue"][i], res["phi_ue"][i] = sg["ue"]
     res["theta_bs"][i], res["phi_bs"][i] = uv_to_angles(u1, v1)
     return res
+
+
+def _first_delay_std(f: np.ndarray, tau: np.ndarray, amp: np.ndarray, j: np.ndarray,
+                     noise_var: np.ndarray) -> np.ndarray:
+    """Return ``(n,)`` the CRLB std [s] of delay ``tau[l, j[l]]`` in the model
+    ``z = sum_p amp_p exp(-j 2 pi f tau_p) + w``, ``w ~ CN(0, noise_var)`` per pilot, with all
+    other delays and every complex amplitude unknown (nuisance): ``var = noise_var / 2
+    [A^-1]_jj``, ``A = Re(J^H P_D^perp J)``, ``J_p = -j 2 pi f amp_p d_p`` (Kay, Fundamentals
+    of Statistical Signal Processing I, §3.9 / 8.9: the complex-amplitude columns projected
+    out). One component alone gives :func:`isac_sim.radio.crlb.pilot_delay_std_s`; a second
+    one within a resolution cell raises it, as it raises the error of any estimator of it.
+    ``tau (n, P)`` (NaN: unused slot), ``amp (n, P)``, ``j (n,)``, ``noise_var (n,)``."""
+    n, P = tau.shape
+    use = np.isfinite(tau)
+    D = _basis(f, tau)
+    J = (-2j * np.pi * f)[None, :, None] * D * amp[:, None, :]
+    G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + (1e-9 * f.size) * np.eye(P)
+    DhJ = np.einsum("lkn,lkp->lnp", np.conj(D), J)
+    A = np.real(np.einsum("lkn,lkp->lnp", np.conj(J), J)
+                - np.einsum("lqn,lqp->lnp", np.conj(DhJ), np.linalg.solve(G, DhJ)))
+    A = np.where(use[:, :, None] & use[:, None, :], A, 0.0) + (~use)[..., None] * np.eye(P)
+    with np.errstate(invalid="ignore"):
+        inv = np.linalg.inv(A + 1e-30 * np.eye(P))
+        var = noise_var / 2.0 * inv[np.arange(n), j, j]
+    return np.where(var > 0, np.sqrt(np.maximum(var, 0.0)), np.inf)
 
 
 def _strongest_beams(power: np.ndarray, u: np.ndarray, v: np.ndarray, arr, n: int

@@ -73,6 +73,7 @@ class BaseStationResult:
 
     ``epochs`` the links' epoch indices; ``toa_s`` [s] incl. the clock and sync offsets;
     angles [rad] in the array frames; ``snr_db`` the estimated post-processing SNR [dB];
+    ``link_power_db`` the link's detected power over the thermal noise [dB] (NLOS prior);
     ``crlb_toa_s`` the delay CRLB at that SNR [s] (NaN where not detected); ``cov_bs`` /
     ``cov_ue`` the AoA / AoD CRLB covariances at that SNR [rad²]; ``bias_m`` and ``los`` the
     truth of the traced path the estimate locked onto (scoring only).
@@ -87,6 +88,7 @@ class BaseStationResult:
     aod_phi_rad: np.ndarray
     snr_db: np.ndarray
     k_factor_db: np.ndarray
+    link_power_db: np.ndarray
     crlb_toa_s: np.ndarray
     cov_bs: np.ndarray
     cov_ue: np.ndarray
@@ -162,7 +164,8 @@ class SignalModel(MeasurementModel):
         crlb = self.first_path_crlb(table)
         ct_a, cp_a, cc_a = angle_std_corr(crlb["aoa_cov"])
         ua_cov = with_angle_floor(g["cov_ue"], m.min_std_angle_rad)
-        bs_cov = with_angle_floor(g["cov_bs"], m.min_std_angle_rad)
+        cal = self._calibration_cov(g)
+        bs_cov = with_angle_floor(g["cov_bs"] + cal, m.min_std_angle_rad)
         s_at, s_ap, c_a = angle_std_corr(bs_cov)
         s_dt, s_dp, c_d = angle_std_corr(ua_cov)
         fin_b = np.isfinite(s_at) & np.isfinite(s_ap)
@@ -195,7 +198,31 @@ class SignalModel(MeasurementModel):
             los_snr_ref_db=mask(los_snr_ref_db(radio, self.budget, g["aoa_theta_rad"],
                                                g["aoa_phi_rad"], g["aod_theta_rad"],
                                                g["aod_phi_rad"]), fin_b),
-            carrier_hz=float(radio.frequency_hz))
+            carrier_hz=float(radio.frequency_hz), link_power_db=mask(g["link_power_db"]),
+            bias_std_aoa_theta_rad=mask(np.sqrt(cal[..., 0, 0]), fin_b),
+            bias_std_aoa_phi_rad=mask(np.sqrt(cal[..., 1, 1]), fin_b))
+
+    def _calibration_cov(self, g: dict) -> np.ndarray:
+        """Return ``(E, B, 2, 2)`` the AoA covariance [rad²] that the element phase errors
+        (``signal.element_phase_error_std_rad`` = ``s``, one draw per run) cause at the
+        measured angles. A phase error ``e_m`` turns element ``m``'s signal ``a`` into
+        ``a (1 + j e_m)``: for the phase slope it is complex noise of variance ``2 |a|² s²``,
+        i.e. the angle CRLB at a per-element SNR of ``1 / (2 s²)``, without the subcarrier
+        gain (the error is the same on every subcarrier). It is a bias over the run, not
+        noise: a filter that averages it away is overconfident (docs/radio.md)."""
+        s = self.radio.measurement.signal.element_phase_error_std_rad
+        E, B = g["valid"].shape
+        out = np.zeros((E, B, 2, 2))
+        if s <= 0:
+            return out
+        for b, bs in enumerate(self.radio.base_stations):
+            a = bs.array
+            th = np.nan_to_num(g["aoa_theta_rad"][:, b], nan=np.pi / 2)
+            ph = np.nan_to_num(g["aoa_phi_rad"][:, b])
+            cov = upa_angle_cov(th, ph, a.rows, a.cols, a.spacing_wavelengths,
+                                1.0 / (2.0 * s * s))
+            out[:, b] = np.where(np.isfinite(cov), cov, 0.0)
+        return out
 
     def _draw_impairments(self, rng: np.random.Generator, t_s: np.ndarray, B: int
                            ) -> _Impairments:
@@ -321,7 +348,6 @@ class SignalModel(MeasurementModel):
             res = estimate_links(Y, grid, arr, ua, sig, self.threshold, tau_start)
             e = links[idx]
             ok = res["valid"]
-            snr_pilot = res["snr_post"] / grid.num_pilots
             # truth for scoring: the traced path the estimate locked onto
             t_est = res["tau"] - offset[idx]
             err = np.where(present[idx], np.abs(tau_true[idx] - t_est[:, None]), np.inf)
@@ -335,9 +361,13 @@ class SignalModel(MeasurementModel):
                 aod_theta_rad=res["theta_ue"], aod_phi_rad=res["phi_ue"],
                 snr_db=10 * np.log10(np.maximum(res["snr_post"], 1e-30)),
                 k_factor_db=res["k_factor_db"],
-                crlb_toa_s=np.where(ok, pilot_delay_std_s(snr_pilot, grid.freqs_hz), np.nan),
+                link_power_db=10 * np.log10(np.maximum(res["power_post"], 1e-30)),
+                # the delay CRLB of the first path with the other components of its beam
+                # as nuisance parameters (one component: pilot_delay_std_s at snr_pilot)
+                crlb_toa_s=np.where(ok, res["std_tau"], np.nan),
                 cov_bs=upa_angle_cov(res["theta_bs"], res["phi_bs"], arr.rows, arr.cols,
-                                     arr.spacing_wavelengths, res["snr_post"] / M),
+                                     arr.spacing_wavelengths,
+                                     np.minimum(res["snr_elem_bs"], res["snr_post"] / M)),
                 cov_ue=upa_angle_cov(res["theta_ue"], res["phi_ue"], ua.rows, ua.cols,
                                      ua.spacing_wavelengths, res["snr_post"] / Mu),
                 bias_m=np.where(ok, SPEED_OF_LIGHT * locked - dist, np.nan),

@@ -1,0 +1,104 @@
+"""AoA-bias states (an array's calibration error, constant over a run): the layout, the
+measurement model's Jacobian against finite differences, the Gauss-Markov prediction's
+stationary variance, and a filter that stays consistent where a white-noise one does not."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fusion import AoA, FilterConfig, GateConfig, Measurement, ProcessNoise, StateLayout, nees, \
+    run_filter
+from fusion.motion import predict_cv
+from fusion.simulate import default_base_stations, simulate_drive, simulate_radio, simulate_vo
+
+QUIET = ProcessNoise(pos_std_m_per_sqrt_s=0.0, yaw_std_rad_per_sqrt_s=0.0,
+                     scale_std_per_sqrt_s=0.0)
+P0 = np.diag([0.5, 0.5, 0.5, 0.02, 1.0, 1.0, 1.0, 0.1, 0.2]) ** 2
+
+
+def test_layout_places_the_bias_pairs_after_the_clock():
+    lay = StateLayout(clock=True, aoa_bias=2)
+    assert lay.dim == 14
+    assert lay.names[9:] == ("clock", "b_theta_0", "b_phi_0", "b_theta_1", "b_phi_1")
+    assert lay.aoa_bias_index(1) == 12
+    assert StateLayout(aoa_bias=1).aoa_bias_index(0) == 9
+    with pytest.raises(IndexError):
+        lay.aoa_bias_index(2)
+
+
+def test_aoa_with_a_bias_state_adds_it_and_its_jacobian_matches_finite_differences():
+    bs = default_base_stations()[1]
+    m = AoA(bs.pos_m, bs.R_world_array, np.eye(2) * 1e-4, bias_index=9)
+    x = np.zeros(11)
+    x[:3] = [12.0, 3.0, 1.5]
+    x[9:] = [0.01, -0.02]
+    plain = AoA(bs.pos_m, bs.R_world_array, np.eye(2) * 1e-4)
+    np.testing.assert_allclose(m.h(x), plain.h(x) + [0.01, -0.02], atol=1e-15)
+    J = np.zeros((2, 11))
+    for k in range(11):
+        e = np.zeros(11)
+        e[k] = 1e-6
+        J[:, k] = (m.h(x + e) - m.h(x - e)) / 2e-6
+    np.testing.assert_allclose(m.H(x), J, atol=1e-7)
+
+
+def test_gauss_markov_bias_keeps_its_stationary_variance_and_decays():
+    q = replace(QUIET, aoa_bias_std_rad=(0.02, 0.03), aoa_bias_time_s=5.0)
+    x = np.zeros(11)
+    x[9:] = [0.04, -0.06]
+    P = np.diag([1.0] * 9 + [0.02 ** 2, 0.03 ** 2])
+    for _ in range(50):                     # 5 s in 0.1 s steps
+        x, F, Q = predict_cv(x, 0.1, q)
+        P = F @ P @ F.T + Q
+    np.testing.assert_allclose(np.diag(P)[9:], [0.02 ** 2, 0.03 ** 2], rtol=1e-9)
+    np.testing.assert_allclose(x[9:], np.array([0.04, -0.06]) * np.exp(-1.0), rtol=1e-9)
+
+
+def _biased_run(seed, with_states: bool, sigma_b=0.02, white=0.005):
+    """15 s drive, ToA + AoA of three base stations at 4 Hz whose AoAs carry a bias drawn once
+    per run (``sigma_b`` [rad] per angle) on top of white noise ``white``."""
+    rng = np.random.default_rng(seed)
+    truth = simulate_drive(15.0)
+    t_vo = np.round(np.arange(0.0, 15.0 + 1e-9, 0.1), 3)
+    vo = simulate_vo(rng, truth, t_vo)
+    t_r = np.round(np.arange(0.033, 15.0, 0.25), 3)
+    bss = default_base_stations()
+    raw, _, _ = simulate_radio(rng, truth, t_r, bss, angle_std_rad=white)
+    bias = rng.normal(0.0, sigma_b, (len(bss), 2))
+    meas = []
+    for m in raw:
+        if m.model.kind == "aoa":
+            b = int(m.model.source)
+            model = AoA(m.model.s, m.model.Rwa, m.model.R, source=b,
+                        bias_index=9 + 2 * b if with_states else None)
+            if not with_states:                   # a white filter told the total variance
+                model = AoA(m.model.s, m.model.Rwa, m.model.R + np.eye(2) * sigma_b ** 2,
+                            source=b)
+            m = Measurement(m.t_s, model, m.z + bias[b])
+        meas.append(m)
+    n_b = len(bss) if with_states else 0
+    layout = StateLayout(aoa_bias=n_b)
+    q = replace(QUIET, aoa_bias_std_rad=(sigma_b,) * (2 * n_b), aoa_bias_time_s=1e6)
+    P = np.zeros((layout.dim, layout.dim))
+    P[:9, :9] = P0
+    P[9:, 9:] = np.eye(2 * n_b) * sigma_b ** 2
+    x0 = np.zeros(layout.dim)
+    x0[:9] = truth.state([0.0], scale=1.0)[0]
+    res = run_filter(x0, P, 0.0, vo=vo, measurements=meas, config=FilterConfig(
+        layout=layout, noise=q, gate=GateConfig(probability=None, recover_after_s=None)))
+    xt = np.zeros_like(res.x)
+    xt[:, :9] = truth.state(res.t_s)
+    return nees(xt, res.x, res.P, idx=[0, 1])[len(res.t_s) // 2:]
+
+
+def test_bias_states_keep_the_filter_consistent_where_white_noise_does_not():
+    runs = 12
+    with_states = np.mean([_biased_run(s, True).mean() for s in range(runs)])
+    white = np.mean([_biased_run(s, False).mean() for s in range(runs)])
+    # horizontal NEES, 2 dof: the bias states' filter at its expected value, the white one
+    # (told the total variance) more than twice over it
+    assert 0.7 * 2 <= with_states <= 1.3 * 2, with_states
+    assert white > 2.0 * 2, white
