@@ -26,9 +26,17 @@ from vo.kitti_metrics import (KITTI_LENGTHS_M, KittiErrors, kitti_errors,  # noq
 AlignMode = Literal["none", "se3", "sim3", "scale"]
 ALIGN_MODES = ("none", "se3", "sim3", "scale")
 
-#: Keys of :func:`compare`'s result, in the order tables show them.
+#: The percentile levels 3GPP reports positioning accuracy at [%] (TR 38.855 §6.2, TR 38.857).
+HV_PERCENTILES = (50, 67, 80, 90, 95)
+#: Horizontal and vertical error percentiles of :func:`compare` [m], 3GPP style:
+#: ``p50_h_m`` ... ``p95_h_m``, ``p50_v_m`` ... ``p95_v_m``.
+HV_KEYS = tuple(f"p{q}_{a}_m" for a in ("h", "v") for q in HV_PERCENTILES)
+
+#: Keys of :func:`compare`'s result, in the order tables show them (the 3GPP horizontal /
+#: vertical percentiles :data:`HV_KEYS` last; :func:`format_metrics_table` shows them apart).
 METRIC_KEYS = ("ate_rmse_m", "mean_m", "p50_m", "p90_m", "p95_m", "max_m", "t_rel_pct",
-               "r_rel_deg_per_100m", "n_segments", "availability", "num_epochs", "path_length_m")
+               "r_rel_deg_per_100m", "n_segments", "availability", "num_epochs",
+               "path_length_m") + HV_KEYS
 
 # Estimate epochs may lie this far [s] outside ground truth's time span (float round-off of
 # k / rate_hz time stamps), no further: interpolate() would clamp them to the end poses.
@@ -123,6 +131,20 @@ def position_errors(gt: Trajectory, est: Trajectory, *, keep_missing: bool = Fal
     return out
 
 
+def position_errors_hv(gt: Trajectory, est: Trajectory, *, keep_missing: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Return the horizontal (east-north) and vertical (|up|) position errors [m] of ``est``,
+    as :func:`position_errors` (world frame ENU: z is up)."""
+    gt_at, est_v = associate(gt, est)
+    d = est_v.pos_m - gt_at.pos_m
+    h, v = np.linalg.norm(d[:, :2], axis=1), np.abs(d[:, 2])
+    if not keep_missing:
+        return h, v
+    out_h, out_v = np.full(len(est), np.nan), np.full(len(est), np.nan)
+    out_h[est.valid], out_v[est.valid] = h, v
+    return out_h, out_v
+
+
 # --------------------------------------------------------------------------------------------
 # all metrics of one estimate
 
@@ -162,7 +184,10 @@ def compare(gt: Trajectory, est: Trajectory, *, align: AlignMode = "none",
     - ``availability``: share of the estimate's epochs that carry an estimate (valid / rows);
     - ``num_epochs``: the estimate's epochs (rows), valid or not;
     - ``path_length_m`` [m]: ground-truth path length over the estimate's epochs, the distance
-      the KITTI segments measure.
+      the KITTI segments measure;
+    - ``p50_h_m`` ... ``p95_h_m`` and ``p50_v_m`` ... ``p95_v_m`` [m]: percentiles at the 3GPP
+      levels (:data:`HV_PERCENTILES`) of the horizontal (east-north) and vertical (|up|)
+      errors, which 3GPP requirements state separately (TR 38.855, TR 38.857).
 
     Undefined values (no valid epoch; no KITTI segment, e.g. a run under 100 m) are ``None``.
     """
@@ -177,6 +202,11 @@ def compare(gt: Trajectory, est: Trajectory, *, align: AlignMode = "none",
                      p95_m=p95, max_m=e.max())
     else:
         stats = dict.fromkeys(METRIC_KEYS[:6], math.nan)
+    d = est_a.pos_m[v] - gt_all.pos_m[v]
+    for axis, err in (("h", np.linalg.norm(d[:, :2], axis=1)), ("v", np.abs(d[:, 2]))):
+        qs = np.percentile(err, HV_PERCENTILES, method="linear") if err.size \
+            else [math.nan] * len(HV_PERCENTILES)
+        stats.update({f"p{q}_{axis}_m": x for q, x in zip(HV_PERCENTILES, qs)})
     k = kitti_errors(gt_all.T_world_body, est_a.T_world_body,
                      lengths=KITTI_LENGTHS_M if lengths is None else lengths)
     out = dict(stats, t_rel_pct=k.t_rel_pct, r_rel_deg_per_100m=k.r_rel_deg_per_100m,
@@ -241,9 +271,10 @@ def format_metrics_table(metrics: dict[str, dict[str, Any]]) -> str:
     ``metrics`` maps estimator name to a :func:`compare` dict (e.g. ``metrics.json``). Known
     metrics come in :data:`METRIC_KEYS` order (``crlb_rmse_m`` after ``max_m``); other numeric
     keys follow with 4 significant digits. A metric an estimator lacks or that is ``None`` /
-    NaN shows as ``-``. Columns no estimator has are left out.
+    NaN shows as ``-``. Columns no estimator has are left out. The 3GPP horizontal / vertical
+    percentiles (:data:`HV_KEYS`) are left to :func:`format_hv_table`.
     """
-    present = {k for m in metrics.values() for k in m}
+    present = {k for m in metrics.values() for k in m} - set(HV_KEYS)
     keys = [k for k in _COLUMNS if k in present]
     keys += sorted(k for k in present - set(_COLUMNS)
                    if any(isinstance(m.get(k), (int, float, np.number))
@@ -261,4 +292,19 @@ def format_metrics_table(metrics: dict[str, dict[str, Any]]) -> str:
     for name, m in metrics.items():
         lines.append(f"| {name} | " + " | ".join(cell(m.get(k), *cols[k][1:]) for k in keys)
                      + " |")
+    return "\n".join(lines) + "\n"
+
+
+def format_hv_table(metrics: dict[str, dict[str, Any]]) -> str:
+    """Return a Markdown table of the 3GPP-style horizontal and vertical error percentiles
+    (:data:`HV_KEYS`) [m], one row per estimator of ``metrics`` that has them."""
+    cols = [f"H p{q} [m]" for q in HV_PERCENTILES] + [f"V p{q} [m]" for q in HV_PERCENTILES]
+    lines = ["| estimator | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+    for name, m in metrics.items():
+        if not isinstance(m, dict) or not any(k in m for k in HV_KEYS):
+            continue
+        vals = [m.get(k) for k in HV_KEYS]
+        lines.append(f"| {name} | " + " | ".join(
+            f"{float(v):.3f}" if isinstance(v, (int, float)) and math.isfinite(float(v)) else "-"
+            for v in vals) + " |")
     return "\n".join(lines) + "\n"

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from .camera.preview import write_preview
-from .metrics import METRIC_KEYS, format_metrics_table
+from .metrics import METRIC_KEYS, format_hv_table, format_metrics_table
+from .targets import TARGETS
 
 COLORS = {"radio": "tab:red", "vo": "tab:blue", "fused": "tab:green", "smoothed": "tab:olive"}
 #: Percentiles 3GPP positioning studies report (TR 38.855 / 38.857: 50, 67, 80, 90 %, and 95 %).
@@ -93,6 +94,36 @@ def plot_error_cdf(path: Path, errors: dict[str, np.ndarray], peb: np.ndarray | 
     ax.set_ylabel("CDF")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_error_cdf_hv(path: Path, errors_h: dict[str, np.ndarray],
+                      errors_v: dict[str, np.ndarray]) -> None:
+    """Horizontal and vertical error CDFs side by side with the 3GPP accuracy targets
+    (:data:`isac_sim.targets.TARGETS`) as markers: a target is met where a curve passes left of
+    (above) its marker."""
+    plt = plot_backend()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, errors, axis in ((axes[0], errors_h, "horizontal"), (axes[1], errors_v, "vertical")):
+        for name, e in errors.items():
+            e = np.sort(e[np.isfinite(e)])
+            if len(e):
+                ax.plot(np.maximum(e, 1e-4), np.arange(1, len(e) + 1) / len(e),
+                        color=COLORS.get(name), label=name)
+        shown = [t for t in TARGETS if (t.h_m if axis == "horizontal" else t.v_m) is not None]
+        for i, t in enumerate(shown):
+            x = t.h_m if axis == "horizontal" else t.v_m
+            ax.plot([x], [t.level / 100.0], marker="^", color="k", ms=6, ls="none")
+            ax.annotate(t.short or t.name, (x, t.level / 100.0), xytext=(-4, 7 if i % 2 else -13),
+                        textcoords="offset points", fontsize=7, ha="right", color="0.25")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"{axis} position error [m]")
+        ax.set_ylabel("CDF")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("3GPP accuracy targets (markers: error bound at the required share)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -268,7 +299,7 @@ def _table_blocks(metrics: dict) -> dict:
     only the common keys (their extras have their own section), ``gating`` is left out."""
     out = {}
     for name, m in metrics.items():
-        if name in ("gating", "conditions") or not isinstance(m, dict):
+        if name in ("gating", "conditions", "targets_3gpp") or not isinstance(m, dict):
             continue
         out[name] = m if name == "radio" else {k: v for k, v in m.items() if k in METRIC_KEYS}
     return out
@@ -297,6 +328,25 @@ def camera_section(scn, cam, *, plots: bool) -> list[str]:
         "- `isac-sim render SCENARIO.yaml --out DIR` writes the whole sequence in KITTI "
         "odometry layout", "",
         *(["![camera preview](plots/camera_preview.png)", ""] if plots else [])]
+
+
+def _targets_lines(metrics: dict) -> list[str]:
+    """The 3GPP section: horizontal / vertical percentiles and the targets each estimate meets
+    (``metrics["targets_3gpp"]``, computed by the scoring)."""
+    met = metrics.get("targets_3gpp") or {}
+    if not met:
+        return []
+    lines = ["## 3GPP-style accuracy", "",
+             format_hv_table({k: metrics[k] for k in met if isinstance(metrics.get(k), dict)}), "",
+             "Targets (" + "; ".join(
+                 f"{t.name}: {t.h_m:g} m horizontal" + (f", {t.v_m:g} m vertical" if t.v_m
+                                                        else "") + f" at {t.level} % ({t.source})"
+                 for t in TARGETS) + "):", ""]
+    for name, res in met.items():
+        ok = [t for t, v in res.items() if v]
+        lines.append(f"- `{name}` meets " + (", ".join(ok) if ok else "none of them")
+                     if any(v is not None for v in res.values()) else f"- `{name}`: no estimate")
+    return lines + [""]
 
 
 def _header(scn, gt, radio, links) -> list[str]:
@@ -328,6 +378,8 @@ def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=No
     times = {name: est.t_s for name, est in scores.estimates.items()}
     plot_map(plots / "map.png", world=world, gt=gt, estimates=scores.estimates, meas=meas)
     plot_error_cdf(plots / "error_cdf.png", scores.errors, radio.peb_m)
+    if scores.errors_h is not None:
+        plot_error_cdf_hv(plots / "error_cdf_hv.png", scores.errors_h, scores.errors_v)
     plot_error_time(plots / "error_vs_time.png", meas.t_s, scores.errors, radio.peb_m,
                     ep.los_share, times=times, nlos=ep.nlos_only, outage=~ep.radio_fix)
     if fusion is not None:
@@ -353,12 +405,18 @@ def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=
         *_header(scn, gt, radio, scores.links),
         "## Metrics", "", format_metrics_table(_table_blocks(metrics)), "",
         "`crlb_rmse_m` is the RMS position error bound (PEB) over epochs with a fix: the best "
-        "any unbiased estimator could do with the same measurements.", "",
+        "any unbiased estimator could do with the same measurements. It counts the "
+        "line-of-sight links only (the ray tracer's labels: a genie bound); an NLOS link with "
+        "an unknown bias adds no position information, and epochs without enough LOS links "
+        "have no finite bound.", "",
+        *_targets_lines(metrics),
         *(_fusion_lines(metrics, plots=plots) if fusion is not None else []),
         *(camera_section(scn, camera, plots=plots) if camera is not None else []),
     ]
     if plots:
         lines += ["## Plots", "", "![map](plots/map.png)", "", "![error CDF](plots/error_cdf.png)",
+                  "", "![horizontal / vertical error CDF with the 3GPP targets]"
+                  "(plots/error_cdf_hv.png)",
                   "", "![error vs time](plots/error_vs_time.png)", ""]
     else:
         lines += ["Figures are off for this run (`output.plots: false`).", ""]

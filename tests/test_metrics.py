@@ -17,10 +17,12 @@ from isac_sim.metrics import (
     associate,
     compare,
     eval_traj,
+    format_hv_table,
     format_metrics_table,
     json_safe,
     kitti_errors,
     position_errors,
+    position_errors_hv,
     umeyama_alignment,
 )
 from isac_sim.geometry import Trajectory, pose_from_xyz_yaw, rot_z, se3
@@ -521,3 +523,36 @@ def test_ate_matches_evo(mode):
         ape.get_statistic(evo_metrics.StatisticsType.max), rel=1e-9)
     assert ours["p50_m"] == pytest.approx(
         ape.get_statistic(evo_metrics.StatisticsType.median), rel=1e-9)
+
+
+def test_horizontal_and_vertical_percentiles_at_the_3gpp_levels():
+    # errors of k metres east and k/10 metres up at epoch k = 1..100: closed-form percentiles
+    n = 100
+    t = np.arange(n) * 0.1
+    gt = Trajectory(t, pose_from_xyz_yaw(np.zeros((n, 3)), np.zeros(n)))
+    k = np.arange(1, n + 1, dtype=float)
+    est = Trajectory(t, pose_from_xyz_yaw(np.c_[k, np.zeros(n), k / 10], np.zeros(n)))
+    m = compare(gt, est)
+    for q in (50, 67, 80, 90, 95):
+        assert m[f"p{q}_h_m"] == pytest.approx(1 + (n - 1) * q / 100, rel=1e-12)
+        assert m[f"p{q}_v_m"] == pytest.approx((1 + (n - 1) * q / 100) / 10, rel=1e-12)
+    assert m["p90_m"] == pytest.approx(np.percentile(k * np.sqrt(1.01), 90), rel=1e-12)
+    h, v = position_errors_hv(gt, est)
+    np.testing.assert_allclose(h, k)
+    np.testing.assert_allclose(v, k / 10)
+    table = format_hv_table({"est": m})
+    assert "| est | 50.500 | 67.330 |" in table
+    assert "p50_h_m" not in format_metrics_table({"est": m})   # kept out of the main table
+
+
+def test_3gpp_targets_met_at_their_bounds():
+    from isac_sim.targets import TARGETS, targets_met
+    block = {"p80_h_m": 3.0, "p90_h_m": 1.0, "p90_v_m": 3.0}
+    met = targets_met(block)
+    assert met == {"Rel-16 commercial indoor": True, "Rel-16 commercial outdoor": True,
+                   "Rel-17 commercial": True, "Rel-17 IIoT": False}
+    assert targets_met({"p80_h_m": 3.01, "p90_h_m": 1.0, "p90_v_m": 3.01}) == {
+        "Rel-16 commercial indoor": False, "Rel-16 commercial outdoor": True,
+        "Rel-17 commercial": False, "Rel-17 IIoT": False}
+    assert set(targets_met({}).values()) == {None}
+    assert {t.level for t in TARGETS} <= {50, 67, 80, 90, 95}

@@ -7,7 +7,10 @@ positions are the "epochs" of one :func:`~isac_sim.radio.trace.trace` call, cach
 trace), and evaluates per position the signal-model CRLB of each link's first detectable path
 (:func:`isac_sim.radio.signal.model.first_path_crlb`: pilot grid, arrays, link-budget SNR) and
 the PEB that follows for the scenario's observables (``measurement.use``, known or solved
-height, clock bias for TDoA). Written to DIR:
+height, clock bias for TDoA) from the **line-of-sight links only**: an NLOS link with an
+unknown bias adds no position information (Shen & Win 2010), so where a point sees no LOS
+link, or too few for the unknowns, its PEB is infinite (NaN in the files, uncovered in the
+map). The LOS labels are the ray tracer's: a genie bound, as any bound is. Written to DIR:
 
 - ``peb_map.png``  heat map (log colour scale) over the city plan with the base stations;
 - ``peb_map.csv`` / ``peb_map.parquet``  one row per grid point: ``x_m, y_m, z_m, peb_m``
@@ -18,7 +21,8 @@ height, clock bias for TDoA). Written to DIR:
   0.1 / 1 / 10 m), PEB percentiles and the trace statistics.
 
 This is the view a researcher uses to place base stations: change the deployment, rerun,
-compare the maps. NLOS biases are not in a CRLB; ``num_los`` shows where they would bite.
+compare the maps. ``num_links - num_los`` shows where detected links are NLOS (they count as
+no information here, and bias an estimator that takes them as LOS).
 """
 
 from __future__ import annotations
@@ -93,13 +97,16 @@ def peb_map(scn, *, out: str | Path, spacing_m: float = 4.0, height_m: float | N
     cb = first_path_crlb(table, radio)
     use = tuple(u for u in radio.measurement.use if u in POSITIONING_OBSERVABLES)
     kw = dict(use=use, solve_height=scn.positioning.solve_height, clock_bias="tdoa" in use)
-    peb_crlb = peb_m(pts, table.bs_pos_m, table.bs_rot, cb["std_toa_s"], cb["aoa_cov"],
-                     cb["valid"], **kw)
+    # line-of-sight links only (the tracer's label: a genie bound; an NLOS link with an
+    # unknown bias adds no position information, docs/radio.md)
+    los = cb["valid"] & cb["los"]
+    peb_crlb = peb_m(pts, table.bs_pos_m, table.bs_rot, cb["std_toa_s"], cb["aoa_cov"], los,
+                     **kw)
     # with the hardware limits the run's reported stds carry (floors, BS sync error)
     m = radio.measurement
     std_toa = toa_std_with_floors(cb["std_toa_s"], m.min_std_toa_s, m.signal.bs_sync_error_std_s)
     cov = with_angle_floor(cb["aoa_cov"], m.min_std_angle_rad)
-    peb = peb_m(pts, table.bs_pos_m, table.bs_rot, std_toa, cov, cb["valid"], **kw)
+    peb = peb_m(pts, table.bs_pos_m, table.bs_rot, std_toa, cov, los, **kw)
     t_bound = time.perf_counter() - t1
 
     cols = dict(x_m=pts[:, 0], y_m=pts[:, 1], z_m=pts[:, 2], peb_m=peb, peb_crlb_only_m=peb_crlb,

@@ -31,7 +31,8 @@ class RadioResult:
 
     ``table``: the traced paths; ``trace_stats``: ``{key, cache_hit, solver_calls, trace_s}``;
     ``meas``: the measurements; ``fixes``: the radio-only fixes; ``peb_m (E,)`` [m]: the position
-    error bound of each epoch's links (NaN without enough links); ``estimate``: the fixes as
+    error bound of each epoch's line-of-sight links (:func:`los_peb_m`: NaN where they do not
+    fix a position, e.g. only NLOS links); ``estimate``: the fixes as
     poses (:func:`radio_trajectory`); ``use``: the observables positioning and PEB used;
     ``alert_limit_m``: the horizontal alert limit the fixes' HPLs are scored against;
     ``nlos_prior``: each link's prior NLOS probability.
@@ -101,6 +102,26 @@ def link_fault_prob(meas: RadioMeasurements, use: tuple[str, ...], pos_cfg,
                              use_excess_loss=pos_cfg.nlos_excess_loss)
 
 
+def los_peb_m(ue_pos_m: np.ndarray, meas: RadioMeasurements, *, use: tuple[str, ...],
+              solve_height: bool, all_links: bool = False) -> np.ndarray:
+    """Return the position error bound ``(E,)`` [m] at the true positions ``ue_pos_m (E, 3)``
+    from the measurements' reported stds, counting **only line-of-sight links**.
+
+    An NLOS first path carries an unknown bias (range) and the direction of an unknown
+    scatterer (angles): without a prior on them it adds no position information (Shen & Win,
+    "Fundamental limits of wideband localization - Part I", IEEE T-IT 56(10), 2010, Thm. 2),
+    so counting it as a LOS link makes the bound too optimistic. Which links are LOS is the ray
+    tracer's label (``meas.los``): this is a **genie bound**, for scoring only (no estimator
+    reads it). NaN where the LOS links do not fix a position (none, or too few for the
+    unknowns). ``all_links``: every detected link as if LOS (the former, optimistic figure).
+    ``use``: the positioning observables; TDoA adds the clock bias as an unknown.
+    """
+    aoa_cov = angle_cov(meas.std_aoa_theta_rad, meas.std_aoa_phi_rad, meas.corr_aoa)
+    links = meas.valid if all_links else meas.valid & meas.los
+    return peb_m(ue_pos_m, meas.bs_pos_m, meas.bs_rot, meas.std_toa_s, aoa_cov, links, use=use,
+                 solve_height=solve_height, clock_bias="tdoa" in use)
+
+
 def radio_stage(ctx: RunContext) -> RadioResult:
     """Return the radio stage of the run ``ctx`` (timings ``trace_s`` and ``radio_s``)."""
     scn = ctx.scenario
@@ -127,10 +148,7 @@ def radio_stage(ctx: RunContext) -> RadioResult:
                                                 if pos_cfg.gate_chi2 is None
                                                 else 1.0 - pos_cfg.gate_chi2),
                        max_faults=pos_cfg.max_faults)
-        aoa_cov = angle_cov(meas.std_aoa_theta_rad, meas.std_aoa_phi_rad, meas.corr_aoa)
-        peb = peb_m(ctx.ue.pos_m, meas.bs_pos_m, meas.bs_rot, meas.std_toa_s, aoa_cov,
-                    meas.valid, use=use, solve_height=pos_cfg.solve_height,
-                    clock_bias="tdoa" in use)
+        peb = los_peb_m(ctx.ue.pos_m, meas, use=use, solve_height=pos_cfg.solve_height)
     est = radio_trajectory(fixes.t_s, fixes.pos_m, fixes.valid)
     return RadioResult(table=table, trace_stats=tstats, meas=meas, fixes=fixes, peb_m=peb,
                        estimate=est, use=use, alert_limit_m=pos_cfg.alert_limit_m,

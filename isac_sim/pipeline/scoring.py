@@ -12,7 +12,8 @@ anchored at the true pose of the first frame, + the step covariance's NEES); ``v
 Sim(3) alignment, the usual monocular VO score); ``fused`` (+ NEES/NIS consistency, the gate's
 NLOS-rejection scores, resets, final scale); ``smoothed`` (RTS); ``gating``: precision/recall of
 NLOS rejection per observable against the ray tracer's LOS flags; ``conditions``: each
-estimator's p50/p90 by radio condition of the epochs.
+estimator's p50/p90 by radio condition of the epochs; ``targets_3gpp``: per estimator which 3GPP
+accuracy targets (:data:`isac_sim.targets.TARGETS`) its horizontal / vertical percentiles meet.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from scipy.spatial.transform import Rotation
 from fusion import FilterResult, VOIncrements, consistency_summary, nees, nlos_rejection_scores
 
 from ..geometry import InputError, Trajectory, se3_inv
-from ..metrics import METRIC_KEYS, compare, json_safe, position_errors
+from ..metrics import METRIC_KEYS, compare, json_safe, position_errors, position_errors_hv
+from ..targets import targets_met
 from ..radio.measurements import PositionFixes, RadioMeasurements
 from .context import RunContext
 from .fusion import FusionResult
@@ -42,7 +44,8 @@ class Scores:
     name (``radio``, ``vo``, ``fused``, ``smoothed``: those the run has); ``errors``: per
     estimate the position error [m] of each of its rows ``(N,)``, NaN where it has no estimate;
     ``epochs``: the radio condition of each radio epoch; ``links``: counts over the links;
-    ``fused_nees_pos``: the fused position NEES (3 dof) at its valid epochs ``fused_nees_t_s``.
+    ``fused_nees_pos``: the fused position NEES (3 dof) at its valid epochs ``fused_nees_t_s``;
+    ``errors_h`` / ``errors_v``: as ``errors``, horizontal and vertical (3GPP reporting).
     """
 
     metrics: dict
@@ -52,6 +55,8 @@ class Scores:
     links: "LinkCounts"
     fused_nees_pos: np.ndarray | None = None
     fused_nees_t_s: np.ndarray | None = None
+    errors_h: dict[str, np.ndarray] | None = None
+    errors_v: dict[str, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -360,9 +365,15 @@ def score(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None,
             estimates["smoothed"] = fz.smoothed
         nees_pos = fused_nees["nees_pos"]
     errors = {name: position_errors(gt, est, keep_missing=True) for name, est in estimates.items()}
+    hv = {name: position_errors_hv(gt, est, keep_missing=True) for name, est in estimates.items()}
     epochs = EpochConditions.of(radio.meas, radio.fixes)
     if fz is not None:
         metrics["conditions"] = condition_breakdown(radio.meas, epochs, estimates, errors)
+    # which 3GPP accuracy targets each estimate meets (isac_sim/targets.py)
+    metrics["targets_3gpp"] = {name: targets_met(json_safe(metrics[name]))
+                               for name in ("radio", "vo", "vo_sim3", "fused", "smoothed")
+                               if name in metrics}
     return Scores(metrics=json_safe(metrics), estimates=estimates, errors=errors, epochs=epochs,
                   links=LinkCounts.of(radio.meas, radio.fixes), fused_nees_pos=nees_pos,
-                  fused_nees_t_s=nees_t)
+                  fused_nees_t_s=nees_t, errors_h={k: v[0] for k, v in hv.items()},
+                  errors_v={k: v[1] for k, v in hv.items()})

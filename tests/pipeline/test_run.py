@@ -31,7 +31,8 @@ def test_run_folder_contract(two_runs):
     d = a.run_dir
     for f in ("scenario.yaml", "ground_truth.kitti", "ground_truth.tum",
               "radio_measurements.parquet", "metrics.json", "timings.json",
-              "report.md", "plots/map.png", "plots/error_cdf.png", "plots/error_vs_time.png"):
+              "report.md", "plots/map.png", "plots/error_cdf.png", "plots/error_vs_time.png",
+              "plots/error_cdf_hv.png"):
         assert (d / f).is_file(), f
     m = json.loads((d / "metrics.json").read_text())
     assert (d / "radio.kitti").is_file() and (d / "radio.tum").is_file()
@@ -100,6 +101,10 @@ def test_vo_and_fusion_blocks_and_files(two_runs):
     assert set(zip(radio_rows.epoch, radio_rows.bs)) <= valid
     report = (d / "report.md").read_text()
     assert "## Fused vs VO-only vs radio-only" in report and "## Camera" in report
+    # 3GPP reporting: which targets each estimate meets, from its horizontal/vertical percentiles
+    assert "## 3GPP-style accuracy" in report and "- `fused` meets" in report
+    t = m["targets_3gpp"]["fused"]
+    assert t["Rel-17 commercial"] == (m["fused"]["p90_h_m"] <= 1.0 and m["fused"]["p90_v_m"] <= 3.0)
     assert "Acceptance" not in report
     assert (d / "plots" / "camera_preview.png").is_file() and (d / "plots" / "consistency.png").is_file()
 
