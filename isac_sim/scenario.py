@@ -300,10 +300,41 @@ class MaterialOverride(Strict):
     conductivity_s_per_m: NonNegFloat
 
 
+class NumerologyConfig(Strict):
+    """An NR numerology (``isac_sim/radio/numerology.py``): a ``preset`` name, or the
+    subcarrier spacing and channel bandwidth, from which the resource-block count of
+    TS 38.101-1/-2 sets ``radio.num_subcarriers`` (12 per RB) and ``radio.bandwidth_hz`` (the
+    occupied bandwidth)."""
+
+    preset: str | None = None
+    scs_khz: PosFloat | None = None
+    channel_bandwidth_mhz: PosFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_way(self):
+        if (self.preset is None) == (self.scs_khz is None and self.channel_bandwidth_mhz is None):
+            raise ValueError("radio.numerology: give either preset or scs_khz and "
+                             "channel_bandwidth_mhz (fix: e.g. preset: fr2_120khz_400mhz)")
+        if self.preset is None and (self.scs_khz is None or self.channel_bandwidth_mhz is None):
+            raise ValueError("radio.numerology: scs_khz and channel_bandwidth_mhz go together "
+                             "(fix: give both)")
+        return self
+
+
 class RadioConfig(Strict):
     frequency_hz: Annotated[float, Field(gt=1e8, le=1e13)] = 28.0e9
     bandwidth_hz: Annotated[float, Field(gt=0)] = 400.0e6
+    """Occupied bandwidth of the OFDM grid [Hz] (set by ``numerology`` when given)."""
     num_subcarriers: Annotated[int, Field(ge=1, le=1 << 16)] = 1024
+    """Subcarriers of the grid (set by ``numerology`` when given)."""
+    numerology: NumerologyConfig | None = None
+    """An NR numerology that sets ``bandwidth_hz`` and ``num_subcarriers`` consistently (None:
+    the free-form pair, for research grids)."""
+    subcarrier_spacing_hz: PosFloat | None = None
+    """``bandwidth_hz / num_subcarriers`` [Hz]; filled in (the resolved scenario states it),
+    and checked against the pair when given."""
+    nr_resource_blocks: Annotated[int, Field(ge=1)] | None = None
+    """With ``numerology``: the carrier's resource blocks (filled in)."""
     tx_power_dbm: float = 30.0
     noise_figure_db: NonNegFloat = 7.0
     temperature_k: PosFloat = 290.0
@@ -328,6 +359,46 @@ class RadioConfig(Strict):
             raise ValueError(f"base station names must be unique, repeated: {sorted(dup)} "
                              "(fix: give every base station its own name)")
         return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numerology(cls, data):
+        """Resolve ``numerology`` into ``bandwidth_hz``/``num_subcarriers`` (a conflicting
+        explicit value is an error) and state ``subcarrier_spacing_hz``."""
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        num = data.get("numerology")
+        if num is not None:
+            from .radio.numerology import nr_carrier
+            cfg = num if isinstance(num, NumerologyConfig) else NumerologyConfig(**num)
+            car = nr_carrier(cfg.scs_khz or 0.0, cfg.channel_bandwidth_mhz or 0.0,
+                             float(data.get("frequency_hz", 28.0e9)), preset=cfg.preset)
+            for key, val in (("bandwidth_hz", car.bandwidth_hz),
+                             ("num_subcarriers", car.num_subcarriers),
+                             ("nr_resource_blocks", car.n_rb)):
+                given = data.get(key)
+                if given is not None and abs(float(given) - val) > 1e-6 * max(val, 1.0):
+                    raise ValueError(f"radio.{key}: {float(given):g} conflicts with radio.numerology "
+                                     f"({val:g}) (fix: drop radio.{key} or the numerology; on the "
+                                     f"command line --set radio.{key}=null)")
+                data[key] = val
+        try:
+            bw = float(data["bandwidth_hz"]) if data.get("bandwidth_hz") is not None else 400.0e6
+            n = int(data["num_subcarriers"]) if data.get("num_subcarriers") is not None else 1024
+        except (TypeError, ValueError):
+            return data                       # the field validators name the bad value
+        for key in ("bandwidth_hz", "num_subcarriers"):
+            if key in data and data[key] is None:
+                del data[key]                 # null without a numerology: the default
+        scs = bw / max(n, 1)
+        given = data.get("subcarrier_spacing_hz")
+        if given is not None and abs(float(given) - scs) > 1e-6 * scs:
+            raise ValueError(f"radio.subcarrier_spacing_hz: {float(given):g} Hz, but bandwidth_hz"
+                             f" / num_subcarriers is {scs:g} Hz (fix: drop it, or make the three "
+                             "consistent)")
+        data["subcarrier_spacing_hz"] = scs
+        return data
 
     @model_validator(mode="after")
     def _grid(self):
