@@ -20,6 +20,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_valid
 
 from .camera.names import TEXTURE_NAMES
 from .geometry import InputError
+from .radio.numerology import nr_carrier
 from .radio.signal.grid import check_signal_config
 
 PosFloat = Annotated[float, Field(gt=0)]
@@ -300,6 +301,24 @@ class MaterialOverride(Strict):
     conductivity_s_per_m: NonNegFloat
 
 
+class ImpairmentsConfig(Strict):
+    """Hardware impairments that persist over a run (``radio.impairments``; ``none``: the ideal
+    radio). Geometric model only for now; the signal model has its own (``measurement.signal``:
+    per-BS synchronisation, element phase errors)."""
+
+    bs_orientation_std_deg: NonNegFloat = 0.0
+    """Std [deg] of each base-station array's orientation error (yaw and tilt, one draw per
+    run): its AoAs are measured in the true, rotated frame and reported in the nominal one.
+    The reported AoA stds include it, marked as their persistent part (``bias_std_aoa_*``),
+    so the filter keeps AoA-bias states for it. No default from a standard is applied yet:
+    0 (ideal) unless set."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _none(cls, data):
+        return {} if data in ("none", None) else data
+
+
 class NumerologyConfig(Strict):
     """An NR numerology (``isac_sim/radio/numerology.py``): a ``preset`` name, or the
     subcarrier spacing and channel bandwidth, from which the resource-block count of
@@ -349,6 +368,8 @@ class RadioConfig(Strict):
     measurement: MeasurementConfig = MeasurementConfig()
     materials: dict[str, MaterialOverride] = {}
     """Per-material (ε', σ) overrides by ITU name, e.g. for carriers outside the built-in data."""
+    impairments: ImpairmentsConfig = ImpairmentsConfig()
+    """Persistent hardware impairments (``none``: the ideal radio, the default)."""
 
     @field_validator("base_stations")
     @classmethod
@@ -370,7 +391,6 @@ class RadioConfig(Strict):
         data = dict(data)
         num = data.get("numerology")
         if num is not None:
-            from .radio.numerology import nr_carrier
             cfg = num if isinstance(num, NumerologyConfig) else NumerologyConfig(**num)
             car = nr_carrier(cfg.scs_khz or 0.0, cfg.channel_bandwidth_mhz or 0.0,
                              float(data.get("frequency_hz", 28.0e9)), preset=cfg.preset)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import rot_z
 from .clock import ue_clock_offsets
 from .crlb import angle_std_corr, toa_std_s, upa_angle_cov
 from .link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, \
@@ -39,6 +40,12 @@ def _local_angles(k_world: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.nd
     """Zenith/azimuth [rad] of world directions ``(..., 3)`` in frames ``R (..., 3, 3)``."""
     d = np.einsum("...ji,...j->...i", R, k_world)
     return np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2]), np.arctan2(d[..., 1], d[..., 0])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    """Rotation by ``a`` [rad] about the local y axis (an array's tilt)."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def _draw_angles(rng, theta, phi, cov):
@@ -117,8 +124,6 @@ class GeometricModel(MeasurementModel):
         aoa_t, aoa_p = _draw_angles(rng, th_bs, ph_bs, cov_bs)
         aod_t, aod_p = _draw_angles(rng, th_ue, ph_ue, cov_ue)
 
-        s_at, s_ap, c_a = angle_std_corr(cov_bs)
-        s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         dist = np.linalg.norm(table.ue_pos_m[:, None, :] - table.bs_pos_m[None, :, :], axis=-1)
 
         def mask(x):
@@ -128,6 +133,22 @@ class GeometricModel(MeasurementModel):
         det = snr_post_db >= m.detection_snr_db
         rows = df[det]
         p_hat = estimated_powers(10 ** (snr_post_db[det] / 10), rng)
+        # persistent impairments (radio.impairments), drawn last so the draws above do not
+        # depend on them: each array's orientation error, constant over the run, moves the
+        # angles it measures; the reported stds carry it, marked as the persistent part
+        sig_o = np.deg2rad(radio.impairments.bs_orientation_std_deg)
+        bias_t = bias_p = None
+        if sig_o > 0:
+            err = rng.normal(0.0, sig_o, (B, 2))                  # (yaw, tilt) per array
+            R_true = np.stack([table.bs_rot[b] @ rot_z(err[b, 0]) @ _rot_y(err[b, 1])
+                               for b in range(B)])
+            th_true, ph_true = _local_angles(k_bs, R_true[None, :, :, :])
+            aoa_t = th_true + (aoa_t - th_bs)
+            aoa_p = np.angle(np.exp(1j * (ph_true + (aoa_p - ph_bs))))
+            cov_bs = cov_bs + np.eye(2) * sig_o ** 2
+            bias_t = bias_p = mask(np.full((E, B), sig_o))
+        s_at, s_ap, c_a = angle_std_corr(cov_bs)
+        s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         feats = multipath_features(rows["epoch"].to_numpy(), rows["bs"].to_numpy(),
                                    rows["tau_s"].to_numpy(), p_hat,
                                    unit_vector(rows["theta_t"].to_numpy(),
@@ -148,7 +169,8 @@ class GeometricModel(MeasurementModel):
             first_to_strongest_db=feats["first_to_strongest_db"],
             delay_spread_s=feats["delay_spread_s"], angle_spread_rad=feats["angle_spread_rad"],
             los_snr_ref_db=mask(los_ref), carrier_hz=float(radio.frequency_hz),
-            link_power_db=mask(feats["link_power_db"]))
+            link_power_db=mask(feats["link_power_db"]), bias_std_aoa_theta_rad=bias_t,
+            bias_std_aoa_phi_rad=bias_p)
 
 
 def los_snr_ref_db(radio, lb: LinkBudget, aoa_theta, aoa_phi, aod_theta, aod_phi) -> np.ndarray:

@@ -125,3 +125,31 @@ def test_same_seed_same_numbers():
     b = measure(_table(ue), _radio(), np.random.default_rng(5))
     np.testing.assert_array_equal(a.toa_s, b.toa_s)
     np.testing.assert_array_equal(a.aoa_phi_rad, b.aoa_phi_rad)
+
+
+def test_array_orientation_error_is_a_bias_constant_over_the_run():
+    # strong links (the CRLB is tiny next to 1 deg): within a run each array's AoA error is the
+    # same at every epoch (a bias, no averaging removes it); over runs it has the stated std;
+    # the reported std carries it, marked persistent; the draws before it are unchanged
+    rng = np.random.default_rng(3)
+    n = 40
+    ue = np.column_stack([rng.uniform(40, 60, n), rng.uniform(-5, 5, n), np.full(n, 1.5)])
+    tab = _table(ue, power_db=-60.0)
+    sig = np.deg2rad(1.0)
+    phi_bias = []
+    for seed in range(40):
+        m = measure(tab, _radio(impairments={"bs_orientation_std_deg": 1.0}),
+                    np.random.default_rng(seed))
+        for b in range(2):
+            th, ph = _angles((ue - tab.bs_pos_m[b]) @ tab.bs_rot[b])
+            e = np.angle(np.exp(1j * (m.aoa_phi_rad[:, b] - ph)))
+            assert e.std() < 0.15 * sig                  # constant over the run
+            phi_bias.append(e.mean())
+        assert np.allclose(m.bias_std_aoa_phi_rad, sig)
+        assert np.all(m.std_aoa_phi_rad >= sig)
+    assert np.std(phi_bias) == pytest.approx(sig, rel=0.3)
+    ideal = measure(tab, _radio(impairments="none"), np.random.default_rng(0))
+    imp = measure(tab, _radio(impairments={"bs_orientation_std_deg": 1.0}),
+                  np.random.default_rng(0))
+    np.testing.assert_array_equal(ideal.toa_s, imp.toa_s)
+    assert ideal.bias_std_aoa_phi_rad is None
