@@ -71,22 +71,28 @@ class MeasurementModel:
 
 
 class ToA(MeasurementModel):
-    """Range to a base station, ``||p - s||`` [m] (synchronised clocks). ``std_m`` [m]."""
+    """Range to a base station, ``||p - s||`` [m] (synchronised clocks). ``std_m`` [m];
+    ``bias_index``: where the base station's range bias sits in the state
+    (:meth:`fusion.state.StateLayout.toa_bias_index`), added to the range (None: none)."""
 
     kind = "toa"
     dim = 1
 
-    def __init__(self, bs_pos_m, std_m: float, *, source=None):
+    def __init__(self, bs_pos_m, std_m: float, *, source=None, bias_index: int | None = None):
         self.s = np.asarray(bs_pos_m, dtype=float)
+        self.bias_index = bias_index
         super().__init__(np.array([[float(std_m) ** 2]]), source=source)
 
     def h(self, x):
-        return np.array([np.linalg.norm(x[POS] - self.s)])
+        r = np.linalg.norm(x[POS] - self.s)
+        return np.array([r + (x[self.bias_index] if self.bias_index is not None else 0.0)])
 
     def H(self, x):
         J = np.zeros((1, len(x)))
         d = x[POS] - self.s
         J[0, POS] = d / np.linalg.norm(d)
+        if self.bias_index is not None:
+            J[0, self.bias_index] = 1.0
         return J
 
 
@@ -100,7 +106,7 @@ class TDoA(ToA):
         if len(x) <= CLOCK:
             raise UnknownMeasurementError("tdoa: the state has no clock-bias entry",
                                           "build the filter with StateLayout(clock=True)")
-        return np.array([np.linalg.norm(x[POS] - self.s) + x[CLOCK]])
+        return super().h(x) + x[CLOCK]
 
     def H(self, x):
         J = super().H(x)

@@ -31,6 +31,8 @@ class ProcessNoise:
       first-order Gauss-Markov process, ``b' = exp(-dt/tau) b + w``,
       ``Var w = sigma^2 (1 - exp(-2 dt/tau))`` (an array calibration error seen from a moving
       UE: constant in the array, but a function of the look direction);
+    - ``toa_bias_std_m`` [m]: the range-bias states' prior stds (one per state, the last ones;
+      empty: none): random constants (a synchronisation or timing-group offset), no noise;
     - ``decouple_vertical``: drop the correlation between the vertical and the horizontal part
       of each VO step's translation error. The state is a level body on a road, whose height
       is its own process (and often aided by the known road height); a monocular VO's steps
@@ -49,6 +51,7 @@ class ProcessNoise:
     decouple_vertical: bool = True
     aoa_bias_std_rad: tuple[float, ...] = ()
     aoa_bias_time_s: float = 10.0
+    toa_bias_std_m: tuple[float, ...] = ()
 
 
 def heading_change(rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -198,9 +201,10 @@ def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: Process
     Q[POS, POS] += np.eye(3) * q.pos_std_m_per_sqrt_s ** 2 * dt
     Q[YAW, YAW] += q.yaw_std_rad_per_sqrt_s ** 2 * dt
     _add_bias_noise(Q, F, dt, q)
-    nb = len(q.aoa_bias_std_rad)
-    if nb:
-        xn[n - nb:] = np.diag(F)[n - nb:] * x[n - nb:]
+    na, nt = len(q.aoa_bias_std_rad), len(q.toa_bias_std_m)
+    if na:
+        j = np.arange(n - nt - na, n - nt)
+        xn[j] = np.diag(F)[j] * x[j]
     return xn, F, Q
 
 
@@ -228,14 +232,14 @@ def predict_cv(x: np.ndarray, dt: float, q: ProcessNoise) -> tuple[np.ndarray, n
 
 
 def _add_bias_noise(Q: np.ndarray, F: np.ndarray, dt: float, q: ProcessNoise) -> None:
-    """Add the scale and clock random walks and the AoA-bias Gauss-Markov processes (the last
-    ``len(q.aoa_bias_std_rad)`` states; their decay goes into ``F``) over ``dt`` [s]."""
-    n, nb = Q.shape[0], len(q.aoa_bias_std_rad)
+    """Add the scale and clock random walks and the AoA-bias Gauss-Markov processes (their
+    decay goes into ``F``) over ``dt`` [s]; the range biases (the last states) are constants."""
+    n, na, nt = Q.shape[0], len(q.aoa_bias_std_rad), len(q.toa_bias_std_m)
     Q[SCALE, SCALE] += q.scale_std_per_sqrt_s ** 2 * dt
-    if n - nb > SCALE + 1:
+    if n - na - nt > SCALE + 1:
         Q[SCALE + 1, SCALE + 1] += q.clock_std_m_per_sqrt_s ** 2 * dt
-    if nb:
+    if na:
         a = np.exp(-dt / q.aoa_bias_time_s)
-        j = np.arange(n - nb, n)
+        j = np.arange(n - nt - na, n - nt)
         F[j, j] = a
         Q[j, j] += np.asarray(q.aoa_bias_std_rad, float) ** 2 * (1.0 - a * a)

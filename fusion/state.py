@@ -12,7 +12,9 @@
 - ``clock`` [m]: UE clock bias as a range ``c * b`` (only with TDoA), shared by all base stations;
 - ``b_theta_j, b_phi_j`` [rad]: the AoA bias of base station ``j`` (zenith, azimuth; only where
   the measurements carry a persistent part, e.g. an array's calibration error, constant over a
-  run): first-order Gauss-Markov states (:class:`fusion.motion.ProcessNoise`), after the clock.
+  run): first-order Gauss-Markov states (:class:`fusion.motion.ProcessNoise`), after the clock;
+- ``b_range_j`` [m]: the range bias of base station ``j`` (a synchronisation or timing-group
+  offset constant over a run, ``c`` times it): random constants, after the AoA biases.
 """
 
 from __future__ import annotations
@@ -34,26 +36,36 @@ NAMES = ("p_x", "p_y", "p_z", "yaw", "v_x", "v_y", "v_z", "yaw_rate", "scale", "
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Which optional states exist: the clock bias, and AoA bias pairs for ``aoa_bias`` base
-    stations. ``dim`` is 9, plus 1 with the clock, plus 2 per AoA-bias base station."""
+    """Which optional states exist: the clock bias, AoA bias pairs for ``aoa_bias`` base
+    stations, and range biases for ``toa_bias`` base stations (in that order, after the nine
+    kinematic states). ``dim`` is 9, plus 1 with the clock, plus 2 per AoA-bias and 1 per
+    range-bias base station."""
 
     clock: bool = False
     aoa_bias: int = 0
+    toa_bias: int = 0
 
     @property
     def dim(self) -> int:
-        return 9 + int(self.clock) + 2 * int(self.aoa_bias)
+        return 9 + int(self.clock) + 2 * int(self.aoa_bias) + int(self.toa_bias)
 
     @property
     def names(self) -> tuple[str, ...]:
-        bias = tuple(f"b_{a}_{j}" for j in range(self.aoa_bias) for a in ("theta", "phi"))
-        return NAMES[:9 + int(self.clock)] + bias
+        aoa = tuple(f"b_{a}_{j}" for j in range(self.aoa_bias) for a in ("theta", "phi"))
+        toa = tuple(f"b_range_{j}" for j in range(self.toa_bias))
+        return NAMES[:9 + int(self.clock)] + aoa + toa
 
     def aoa_bias_index(self, j: int) -> int:
         """Return the index of base station ``j``'s zenith bias (its azimuth bias follows)."""
         if not 0 <= j < self.aoa_bias:
             raise IndexError(f"no AoA-bias states for base station {j} ({self.aoa_bias} kept)")
         return 9 + int(self.clock) + 2 * j
+
+    def toa_bias_index(self, j: int) -> int:
+        """Return the index of base station ``j``'s range bias [m]."""
+        if not 0 <= j < self.toa_bias:
+            raise IndexError(f"no range-bias state for base station {j} ({self.toa_bias} kept)")
+        return 9 + int(self.clock) + 2 * int(self.aoa_bias) + j
 
 
 def wrap_angle(a):

@@ -312,6 +312,11 @@ class ImpairmentsConfig(Strict):
     The reported AoA stds include it, marked as their persistent part (``bias_std_aoa_*``),
     so the filter keeps AoA-bias states for it. No default from a standard is applied yet:
     0 (ideal) unless set."""
+    bs_timing_std_s: NonNegFloat = 0.0
+    """Std [s] of each base station's timing offset (network synchronisation and Tx/Rx timing-
+    error groups together, one draw per run), added to its ToAs; the reported ToA std includes
+    it, marked as its persistent part (``bias_std_toa_s``), so the filter keeps a range-bias
+    state per base station. 0 (ideal) unless set."""
 
     @model_validator(mode="before")
     @classmethod

@@ -22,7 +22,7 @@ from ..radio.measurements import PositionFixes, RadioMeasurements
 from ..scenario import SCALE_RW_BY_VO, SCALE_STD_BY_VO
 from .context import RunContext, scenario_input_error
 from .fusion_inputs import (FIX_ID, aoa_bias_stds, loose_measurements, radio_anchors,
-                            tight_measurements)
+                            tight_measurements, toa_bias_stds)
 from .radio import RadioResult
 from .vo import VOStageResult
 
@@ -49,7 +49,8 @@ class FusionResult:
 
 def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | None,
                   layout: StateLayout, rng: np.random.Generator, vo_method: str | None = None,
-                  aoa_bias_std: np.ndarray | None = None
+                  aoa_bias_std: np.ndarray | None = None,
+                  toa_bias_std: np.ndarray | None = None
                   ) -> tuple[float, np.ndarray, np.ndarray]:
     """Return the filter's start ``(t0_s, x0 (n,), P0 (n, n))`` for ``fusion.init``.
 
@@ -59,7 +60,8 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
     The scale std is ``init.scale_std`` or, unset, that of the VO source ``vo_method``
     (:data:`~isac_sim.scenario.SCALE_STD_BY_VO`); ``source: radio``: the first radio fix, heading
     and speed from the first fix at least ``min_baseline_m`` away. AoA-bias states (if the
-    layout has them) start at zero with the stds ``aoa_bias_std (B, 2)`` [rad].
+    layout has them) start at zero with the stds ``aoa_bias_std (B, 2)`` [rad], range biases
+    with ``toa_bias_std (B,)`` [m].
     """
     ini = cfg.init
     n = layout.dim
@@ -76,6 +78,9 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
     if layout.aoa_bias:                 # AoA biases start at zero with their stationary stds
         i0 = layout.aoa_bias_index(0)
         sd[i0:i0 + 2 * layout.aoa_bias] = np.maximum(np.asarray(aoa_bias_std).ravel(), 1e-9)
+    if layout.toa_bias:                 # range biases [m] likewise
+        i0 = layout.toa_bias_index(0)
+        sd[i0:i0 + layout.toa_bias] = np.maximum(np.asarray(toa_bias_std).ravel(), 1e-9)
     x0 = np.zeros(n)
     if ini.source == "truth":
         t0 = float(gt.t_s[0])
@@ -144,8 +149,8 @@ def gate_log(res: FilterResult, ids: np.ndarray, meas: RadioMeasurements,
     return pd.DataFrame(rows, columns=GATE_LOG_COLUMNS)
 
 
-def process_noise(cfg, vo_method: str | None, aoa_bias_std: np.ndarray | None = None
-                  ) -> ProcessNoise:
+def process_noise(cfg, vo_method: str | None, aoa_bias_std: np.ndarray | None = None,
+                  toa_bias_std: np.ndarray | None = None) -> ProcessNoise:
     """Return the filter's process noise from ``fusion.process_noise``, the scale random walk
     by VO source where unset (:data:`~isac_sim.scenario.SCALE_RW_BY_VO`), and the AoA-bias
     states' stationary stds ``aoa_bias_std (B, 2)`` [rad] (None: no such states)."""
@@ -155,6 +160,8 @@ def process_noise(cfg, vo_method: str | None, aoa_bias_std: np.ndarray | None = 
                                                    else None]
     if aoa_bias_std is not None:
         q["aoa_bias_std_rad"] = tuple(float(v) for v in np.asarray(aoa_bias_std).ravel())
+    if toa_bias_std is not None:       # range biases [m]: constants (no process noise)
+        q["toa_bias_std_m"] = tuple(float(v) for v in np.asarray(toa_bias_std).ravel())
     return ProcessNoise(**q)
 
 
@@ -176,24 +183,29 @@ def fusion_stage(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None
         # AoA-bias states where the measurement model reports a persistent AoA error (an
         # array's calibration, one draw per run): a white-noise filter would average it away
         bias_std = aoa_bias_stds(meas) if cfg.mode == "tight" and "aoa" in use else None
+        # and range-bias states where it reports a persistent ToA part (per-BS timing)
+        range_std = (toa_bias_stds(meas) if cfg.mode == "tight"
+                     and ("toa" in use or "tdoa" in use) else None)
         layout = StateLayout(clock=cfg.mode == "tight" and "tdoa" in use,
-                             aoa_bias=0 if bias_std is None else len(bias_std))
+                             aoa_bias=0 if bias_std is None else len(bias_std),
+                             toa_bias=0 if range_std is None else len(range_std))
         if cfg.mode == "tight":
             ms, ids = tight_measurements(
                 meas, use, known_z=ctx.known_z, height_std_m=cfg.height_aiding_std_m,
                 nlos_prior=radio.nlos_prior,
-                aoa_bias_base=None if bias_std is None else layout.aoa_bias_index(0))
+                aoa_bias_base=None if bias_std is None else layout.aoa_bias_index(0),
+                toa_bias_base=None if range_std is None else layout.toa_bias_index(0))
         else:
             ms, ids = loose_measurements(fixes, known_z=ctx.known_z,
                                          height_std_m=cfg.height_aiding_std_m)
         t0, x0, P0 = initial_state(cfg, ctx.gt, fixes, ctx.known_z, layout, ctx.rng("fusion"),
                                    vo_method=scn.vo.method if scn.vo is not None else None,
-                                   aoa_bias_std=bias_std)
+                                   aoa_bias_std=bias_std, toa_bias_std=range_std)
         filt = FilterConfig(
             layout=layout,
             # the schema mirrors fusion.ProcessNoise field by field (fusion may not import it)
             noise=process_noise(cfg, scn.vo.method if scn.vo is not None else None,
-                                bias_std),
+                                bias_std, range_std),
             gate=GateConfig(probability=cfg.gate_probability, huber=cfg.huber,
                             huber_k=cfg.huber_k, recover_after_s=cfg.recover_after_s),
             # TDoA assumes nothing about the UE clock: its offset is a new unknown at every

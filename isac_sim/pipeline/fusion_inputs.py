@@ -38,13 +38,34 @@ def _height(t: float, known_z: float, height_std_m: float, mid: int) -> Measurem
                                       source="height"), np.array([known_z]), track=False, id=mid)
 
 
-def _range_model(u: str, meas: RadioMeasurements, e: int, b: int):
-    """Return ``(model, z)`` of a ToA/TDoA of link ``(e, b)``, or None when it is not usable."""
+def toa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
+    """Return ``(B,)`` the prior stds [m] of each base station's range bias: ``c`` times the
+    median over the run of the persistent ToA part the measurement model reports
+    (``bias_std_toa_s``), or None when it reports none."""
+    bt = meas.bias_std_toa_s
+    if bt is None or not (np.nan_to_num(bt) > 0).any():
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # a base station never detected
+        out = SPEED_OF_LIGHT * np.nanmedian(bt, axis=0)
+    fill = np.nanmedian(out) if np.isfinite(out).any() else 0.0
+    return np.where(np.isfinite(out), out, fill)
+
+
+def _range_model(u: str, meas: RadioMeasurements, e: int, b: int,
+                 bias_index: int | None = None):
+    """Return ``(model, z)`` of a ToA/TDoA of link ``(e, b)``, or None when it is not usable.
+    With ``bias_index`` the range's persistent part is the state there, so the model's noise
+    is the rest of the reported variance."""
     z, sd = SPEED_OF_LIGHT * meas.toa_s[e, b], SPEED_OF_LIGHT * meas.std_toa_s[e, b]
     if not (np.isfinite(z) and np.isfinite(sd) and sd > 0):
         return None
+    if bias_index is not None:
+        pb = SPEED_OF_LIGHT * np.nan_to_num(meas.bias_std_toa_s[e, b])
+        sd = np.sqrt(max(sd ** 2 - pb ** 2, (1e-3 * sd) ** 2))
     src = meas.bs_names[b]
-    return (ToA if u == "toa" else TDoA)(meas.bs_pos_m[b], sd, source=src), np.array([z])
+    return (ToA if u == "toa" else TDoA)(meas.bs_pos_m[b], sd, source=src,
+                                         bias_index=bias_index), np.array([z])
 
 
 def aoa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
@@ -89,7 +110,7 @@ def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int, bias_index: in
 def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
                        known_z: float | None = None, height_std_m: float | None = None,
                        nlos_prior: np.ndarray | None = None,
-                       aoa_bias_base: int | None = None
+                       aoa_bias_base: int | None = None, toa_bias_base: int | None = None
                        ) -> tuple[list[Measurement], np.ndarray]:
     """Return per-link measurements and their ``(epoch, bs)`` ids ``(M, 2)``.
 
@@ -100,7 +121,8 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
     prior NLOS probability from the receiver's observables (the radio stage's
     ``fixes.fault_prob``), carried by its measurements for the filter's link test.
     ``aoa_bias_base``: the state index of base station 0's AoA-bias pair (base station ``b``'s
-    at ``aoa_bias_base + 2 b``); None: no bias states.
+    at ``aoa_bias_base + 2 b``); None: no bias states. ``toa_bias_base``: the same for the
+    range biases (base station ``b``'s at ``toa_bias_base + b``).
     """
     for u in use:
         if u not in ("toa", "tdoa", "aoa", "aod"):
@@ -111,9 +133,12 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
         t = float(meas.t_s[e])
         for b in np.flatnonzero(meas.valid[e]):
             for u in use:
-                bi = None if aoa_bias_base is None or u != "aoa" else aoa_bias_base + 2 * int(b)
-                got = _range_model(u, meas, e, b) if u in ("toa", "tdoa") else \
-                    _angle_model(u, meas, e, b, bi)
+                if u in ("toa", "tdoa"):
+                    got = _range_model(u, meas, e, b, None if toa_bias_base is None
+                                       else toa_bias_base + int(b))
+                else:
+                    got = _angle_model(u, meas, e, b, None if aoa_bias_base is None or u != "aoa"
+                                       else aoa_bias_base + 2 * int(b))
                 if got is None:
                     continue
                 p = None if nlos_prior is None or not np.isfinite(nlos_prior[e, b]) \

@@ -147,6 +147,14 @@ class GeometricModel(MeasurementModel):
             aoa_p = np.angle(np.exp(1j * (ph_true + (aoa_p - ph_bs))))
             cov_bs = cov_bs + np.eye(2) * sig_o ** 2
             bias_t = bias_p = mask(np.full((E, B), sig_o))
+        # each base station's timing offset (synchronisation, timing-error group), constant
+        # over the run: a range bias the reported ToA std carries as its persistent part
+        sig_t = radio.impairments.bs_timing_std_s
+        bias_toa = None
+        if sig_t > 0:
+            toa = toa + rng.normal(0.0, sig_t, B)[None, :]
+            std_toa = np.sqrt(std_toa ** 2 + sig_t ** 2)
+            bias_toa = mask(np.full((E, B), sig_t))
         s_at, s_ap, c_a = angle_std_corr(cov_bs)
         s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         feats = multipath_features(rows["epoch"].to_numpy(), rows["bs"].to_numpy(),
@@ -170,7 +178,7 @@ class GeometricModel(MeasurementModel):
             delay_spread_s=feats["delay_spread_s"], angle_spread_rad=feats["angle_spread_rad"],
             los_snr_ref_db=mask(los_ref), carrier_hz=float(radio.frequency_hz),
             link_power_db=mask(feats["link_power_db"]), bias_std_aoa_theta_rad=bias_t,
-            bias_std_aoa_phi_rad=bias_p)
+            bias_std_aoa_phi_rad=bias_p, bias_std_toa_s=bias_toa)
 
 
 def los_snr_ref_db(radio, lb: LinkBudget, aoa_theta, aoa_phi, aod_theta, aod_phi) -> np.ndarray:

@@ -70,6 +70,9 @@ class RadioMeasurements:
     # calibration error: the same draw at every epoch), which a filter must not average away
     bias_std_aoa_theta_rad: np.ndarray | None = None
     bias_std_aoa_phi_rad: np.ndarray | None = None
+    # (E, B) the part of the ToA std [s] that is a per-base-station offset constant over the run
+    # (synchronisation, timing-error group), inside std_toa_s
+    bias_std_toa_s: np.ndarray | None = None
     carrier_hz: float | None = None                  # carrier frequency [Hz]
 
     @property

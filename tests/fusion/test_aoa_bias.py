@@ -57,34 +57,22 @@ def test_gauss_markov_bias_keeps_its_stationary_variance_and_decays():
     np.testing.assert_allclose(x[9:], np.array([0.04, -0.06]) * np.exp(-1.0), rtol=1e-9)
 
 
-def _biased_run(seed, with_states: bool, sigma_b=0.02, white=0.005):
-    """15 s drive, ToA + AoA of three base stations at 4 Hz whose AoAs carry a bias drawn once
-    per run (``sigma_b`` [rad] per angle) on top of white noise ``white``."""
+def _drive(seed, kinds, **radio_kw):
+    """15 s drive: VO at 10 Hz, radio of three base stations at 4 Hz (``kinds``)."""
     rng = np.random.default_rng(seed)
     truth = simulate_drive(15.0)
-    t_vo = np.round(np.arange(0.0, 15.0 + 1e-9, 0.1), 3)
-    vo = simulate_vo(rng, truth, t_vo)
-    t_r = np.round(np.arange(0.033, 15.0, 0.25), 3)
-    bss = default_base_stations()
-    raw, _, _ = simulate_radio(rng, truth, t_r, bss, angle_std_rad=white)
-    bias = rng.normal(0.0, sigma_b, (len(bss), 2))
-    meas = []
-    for m in raw:
-        if m.model.kind == "aoa":
-            b = int(m.model.source)
-            model = AoA(m.model.s, m.model.Rwa, m.model.R, source=b,
-                        bias_index=9 + 2 * b if with_states else None)
-            if not with_states:                   # a white filter told the total variance
-                model = AoA(m.model.s, m.model.Rwa, m.model.R + np.eye(2) * sigma_b ** 2,
-                            source=b)
-            m = Measurement(m.t_s, model, m.z + bias[b])
-        meas.append(m)
-    n_b = len(bss) if with_states else 0
-    layout = StateLayout(aoa_bias=n_b)
-    q = replace(QUIET, aoa_bias_std_rad=(sigma_b,) * (2 * n_b), aoa_bias_time_s=1e6)
+    vo = simulate_vo(rng, truth, np.round(np.arange(0.0, 15.0 + 1e-9, 0.1), 3))
+    raw, _, _ = simulate_radio(rng, truth, np.round(np.arange(0.033, 15.0, 0.25), 3),
+                               default_base_stations(), kinds=kinds, **radio_kw)
+    return rng, truth, vo, raw
+
+
+def _horizontal_nees(truth, vo, meas, layout, q, bias_var):
+    """Run the filter from the truth with bias states of prior variances ``bias_var``; return
+    the horizontal NEES over the second half."""
     P = np.zeros((layout.dim, layout.dim))
     P[:9, :9] = P0
-    P[9:, 9:] = np.eye(2 * n_b) * sigma_b ** 2
+    P[9:, 9:] = np.diag(bias_var) if len(bias_var) else P[9:, 9:]
     x0 = np.zeros(layout.dim)
     x0[:9] = truth.state([0.0], scale=1.0)[0]
     res = run_filter(x0, P, 0.0, vo=vo, measurements=meas, config=FilterConfig(
@@ -94,11 +82,64 @@ def _biased_run(seed, with_states: bool, sigma_b=0.02, white=0.005):
     return nees(xt, res.x, res.P, idx=[0, 1])[len(res.t_s) // 2:]
 
 
-def test_bias_states_keep_the_filter_consistent_where_white_noise_does_not():
-    runs = 12
-    with_states = np.mean([_biased_run(s, True).mean() for s in range(runs)])
-    white = np.mean([_biased_run(s, False).mean() for s in range(runs)])
+def _biased_run(seed, with_states: bool, sigma_b=0.02, white=0.005):
+    """ToA + AoA whose AoAs carry a bias drawn once per run (``sigma_b`` [rad] per angle) on
+    top of white noise ``white``; without states the filter is told the total variance."""
+    rng, truth, vo, raw = _drive(seed, ("toa", "aoa"), angle_std_rad=white)
+    bias = rng.normal(0.0, sigma_b, (3, 2))
+    meas = []
+    for m in raw:
+        if m.model.kind == "aoa":
+            b = int(m.model.source)
+            model = AoA(m.model.s, m.model.Rwa, m.model.R, source=b, bias_index=9 + 2 * b) \
+                if with_states else AoA(m.model.s, m.model.Rwa,
+                                        m.model.R + np.eye(2) * sigma_b ** 2, source=b)
+            m = Measurement(m.t_s, model, m.z + bias[b])
+        meas.append(m)
+    n_b = 3 if with_states else 0
+    q = replace(QUIET, aoa_bias_std_rad=(sigma_b,) * (2 * n_b), aoa_bias_time_s=1e6)
+    return _horizontal_nees(truth, vo, meas, StateLayout(aoa_bias=n_b), q,
+                            [sigma_b ** 2] * (2 * n_b))
+
+
+@pytest.mark.parametrize("run", ["aoa", "range"])
+def test_bias_states_keep_the_filter_consistent_where_white_noise_does_not(run):
+    f = {"aoa": _biased_run, "range": _range_biased_run}[run]
+    with_states = np.mean([f(s, True).mean() for s in range(12)])
+    white = np.mean([f(s, False).mean() for s in range(12)])
     # horizontal NEES, 2 dof: the bias states' filter at its expected value, the white one
     # (told the total variance) more than twice over it
     assert 0.7 * 2 <= with_states <= 1.3 * 2, with_states
     assert white > 2.0 * 2, white
+
+
+def test_range_bias_state_layout_and_jacobian():
+    from fusion import ToA, TDoA
+    lay = StateLayout(clock=True, aoa_bias=1, toa_bias=2)
+    assert lay.dim == 14 and lay.toa_bias_index(1) == 13
+    assert lay.names[-2:] == ("b_range_0", "b_range_1")
+    bs = default_base_stations()[0]
+    x = np.zeros(14)
+    x[:3] = [12.0, 3.0, 1.5]
+    x[9], x[13] = 2.0, 0.4
+    for m, extra in ((ToA(bs.pos_m, 0.1, bias_index=13), 0.4),
+                     (TDoA(bs.pos_m, 0.1, bias_index=13), 2.4)):
+        assert m.h(x)[0] == pytest.approx(np.linalg.norm(x[:3] - bs.pos_m) + extra)
+        J = np.array([(m.h(x + e)[0] - m.h(x - e)[0]) / 2e-6 for e in np.eye(14) * 1e-6])
+        np.testing.assert_allclose(m.H(x)[0], J, atol=1e-7)
+
+
+def _range_biased_run(seed, with_states: bool, sigma_b=0.5, white=0.05):
+    """As ``_biased_run``, the bias on the ranges (a per-BS timing offset [m]), ToA only."""
+    from fusion import ToA
+    rng, truth, vo, raw = _drive(seed, ("toa",), toa_std_m=white)
+    bias = rng.normal(0.0, sigma_b, 3)
+    meas = []
+    for m in raw:
+        b = int(m.model.source)
+        model = ToA(m.model.s, white, source=b, bias_index=9 + b) if with_states \
+            else ToA(m.model.s, np.hypot(white, sigma_b), source=b)
+        meas.append(Measurement(m.t_s, model, m.z + bias[b]))
+    n_b = 3 if with_states else 0
+    q = replace(QUIET, toa_bias_std_m=(sigma_b,) * n_b)
+    return _horizontal_nees(truth, vo, meas, StateLayout(toa_bias=n_b), q, [sigma_b ** 2] * n_b)

@@ -239,7 +239,7 @@ def test_schema_process_noise_mirrors_the_library_defaults():
     # set by the pipeline, not the user: the scale walk by VO source, the AoA-bias stds from the
     # measurements
     assert schema.pop("scale_std_per_sqrt_s") is None
-    assert lib.pop("aoa_bias_std_rad") == ()
+    assert lib.pop("aoa_bias_std_rad") == () and lib.pop("toa_bias_std_m") == ()
     assert lib.pop("scale_std_per_sqrt_s") == SCALE_RW_BY_VO["clstm"]
     assert schema == lib
     cfg = FusionConfig()

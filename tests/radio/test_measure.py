@@ -153,3 +153,20 @@ def test_array_orientation_error_is_a_bias_constant_over_the_run():
                   np.random.default_rng(0))
     np.testing.assert_array_equal(ideal.toa_s, imp.toa_s)
     assert ideal.bias_std_aoa_phi_rad is None
+
+
+def test_base_station_timing_offset_is_a_range_bias_constant_over_the_run():
+    rng = np.random.default_rng(4)
+    n = 30
+    ue = np.column_stack([rng.uniform(40, 60, n), rng.uniform(-5, 5, n), np.full(n, 1.5)])
+    tab = _table(ue, power_db=-60.0)
+    true_tau = np.linalg.norm(ue[:, None] - tab.bs_pos_m[None], axis=-1) / SPEED_OF_LIGHT
+    sig = 1e-9
+    offsets = []
+    for seed in range(40):
+        m = measure(tab, _radio(impairments={"bs_timing_std_s": sig}), np.random.default_rng(seed))
+        e = m.toa_s - true_tau
+        assert np.all(e.std(axis=0) < 0.1 * sig)               # the same at every epoch
+        offsets += list(e.mean(axis=0))
+        assert np.allclose(m.bias_std_toa_s, sig) and np.all(m.std_toa_s >= sig)
+    assert np.std(offsets) == pytest.approx(sig, rel=0.3)

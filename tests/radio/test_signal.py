@@ -276,6 +276,9 @@ def test_sync_error_biases_each_base_station_and_enters_the_std():
     assert np.all(np.abs(off) > 1e-11)
     assert np.allclose(m.toa_s - true_tau, off, atol=1e-10)
     assert np.all(m.std_toa_s >= 2e-9)
+    # reported as the ToA std's persistent part (the filter keeps a range-bias state for it)
+    assert np.allclose(m.bias_std_toa_s[m.valid], 2e-9)
+    assert measure_signal(tab, _radio(), np.random.default_rng(1)).bias_std_toa_s is None
 
 
 def test_phase_noise_costs_snr_but_keeps_the_estimate():

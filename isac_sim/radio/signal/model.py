@@ -200,7 +200,10 @@ class SignalModel(MeasurementModel):
                                                g["aod_phi_rad"]), fin_b),
             carrier_hz=float(radio.frequency_hz), link_power_db=mask(g["link_power_db"]),
             bias_std_aoa_theta_rad=mask(np.sqrt(cal[..., 0, 0]), fin_b),
-            bias_std_aoa_phi_rad=mask(np.sqrt(cal[..., 1, 1]), fin_b))
+            bias_std_aoa_phi_rad=mask(np.sqrt(cal[..., 1, 1]), fin_b),
+            # the per-BS synchronisation error is drawn once per run: a range bias
+            bias_std_toa_s=(mask(np.full((E, B), sig.bs_sync_error_std_s))
+                            if sig.bs_sync_error_std_s > 0 else None))
 
     def _calibration_cov(self, g: dict) -> np.ndarray:
         """Return ``(E, B, 2, 2)`` the AoA covariance [rad²] that the element phase errors
