@@ -1,6 +1,6 @@
 """Signal-level estimators against the Cramer-Rao bound, and their cost.
 
-    .venv/bin/python benchmarks/estimator_vs_crlb.py [--draws 120] [--quick]
+    .venv/bin/python benchmarks/estimator_vs_crlb.py [--draws 120] [--quick] [--multipath-only]
 
 1. Accuracy: Monte Carlo RMSE of the ToA and AoA (zenith, azimuth at the BS) of the full
    signal-model chain (:func:`isac_sim.radio.signal.estimate.estimate_links`: synthesis with
@@ -18,7 +18,12 @@
    (CFAR, P_fa 1e-4 per link over 3 beams x 256 pilots: 12.4 dB here) links are missed, and near it outliers
    make the ratio explode (the threshold effect of ML delay estimation).
 
-2. Cost: links (epochs x base stations) per second of the whole chain for 8 x 8 and 32 x 32
+2. Multipath (:func:`multipath`): the chain on the ray-traced links of
+   ``scenes/default_signal.yaml``'s route against each link's true first-path bound, by SNR
+   bin with 95 % bootstrap intervals and the missed detections (``--multipath-only`` runs
+   just this and writes ``benchmarks/results/estimator_multipath.json``).
+
+3. Cost: links (epochs x base stations) per second of the whole chain for 8 x 8 and 32 x 32
    BS arrays at 140 GHz-like settings (1024 subcarriers, comb 1, three paths per link), with
    the peak working set of the chunk.
 
@@ -167,11 +172,123 @@ def plot(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+MULTIPATH_SCENARIO = "scenes/default_signal.yaml"
+MULTIPATH_BINS_DB = (12.0, 16.0, 20.0, 30.0, 40.0, np.inf)
+
+
+def bootstrap_rms(z: np.ndarray, rng: np.random.Generator, reps: int = 2000
+                  ) -> tuple[float, float, float]:
+    """Return ``(rms, lo, hi)``: the RMS of ``z`` and its 95 % percentile-bootstrap interval
+    (resampling the links)."""
+    z = np.asarray(z, float)
+    rms = float(np.sqrt(np.mean(z ** 2)))
+    idx = rng.integers(0, len(z), (reps, len(z)))
+    boot = np.sqrt(np.mean(z[idx] ** 2, axis=1))
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return rms, float(lo), float(hi)
+
+
+def multipath(path: str = MULTIPATH_SCENARIO, seed: int = 1) -> dict:
+    """The signal chain on the ray-traced multipath links of ``path``'s route, against the
+    bound of each link's true first detectable path (``first_path_crlb``).
+
+    The estimator alone is validated, as in the single-path table: synchronisation and element
+    phase errors off (they are biases over a run, not estimator error) and the UE clock
+    offset taken out. Links whose true first detectable path is the line of sight are scored
+    (truth: the geometric delay and the direction of the UE at the array), binned by that
+    path's post-processing SNR: detected share (the rest are missed detections), and RMSE /
+    sqrt(CRLB) of ToA, zenith and azimuth as the RMS of the normalised errors with a 95 %
+    bootstrap interval over the links. A link that locked onto a reflection counts with its
+    error (no outlier is dropped); a back-side arrival is scored against its front-side mirror
+    (what a planar array reports).
+    """
+    from isac_sim.pipeline.context import build_context   # deferred: the pipeline (sionna)
+    from isac_sim.pipeline.radio import radio_materials
+    from isac_sim.radio.models import aoa_local
+    from isac_sim.radio.signal.model import SignalModel
+    from isac_sim.radio.trace import trace
+    from isac_sim.scenario import load_scenario
+
+    scn = load_scenario(ROOT / path, ["radio.measurement.signal.bs_sync_error_std_s=0",
+                                      "radio.measurement.signal.element_phase_error_std_rad=0"])
+    ctx = build_context(scn, progress=False, log=lambda *a, **k: None)
+    t0 = time.perf_counter()
+    table, stats = trace(ctx.world, scn.radio, ctx.ue, cache_dir=ctx.cache_dir,
+                         materials=radio_materials(ctx.world, scn.radio), progress=False,
+                         log=lambda *a, **k: None)
+    model = SignalModel(scn.radio)
+    t1 = time.perf_counter()
+    meas = model(table, np.random.default_rng(seed))
+    t_model = time.perf_counter() - t1
+    cb = model.first_path_crlb(table)
+    dist = np.linalg.norm(table.ue_pos_m[:, None, :] - table.bs_pos_m[None], axis=-1)
+    th, ph = aoa_local(table.ue_pos_m[:, None, :], table.bs_pos_m[None], table.bs_rot[None])
+    # a planar array cannot tell front from back: the chain reports a back-side arrival
+    # mirrored to the front (x -> -x), so that is the truth it is scored against
+    ph = np.where(np.abs(ph) > np.pi / 2, np.angle(np.exp(1j * (np.pi - ph))), ph)
+    sel = cb["valid"] & cb["los"]
+    det = sel & meas.valid
+    z_toa = (meas.toa_s - meas.clock_offset_s[:, None] - dist / crlb.SPEED_OF_LIGHT) \
+        / cb["std_toa_s"]
+    s_th = np.sqrt(cb["aoa_cov"][..., 0, 0])
+    s_ph = np.sqrt(cb["aoa_cov"][..., 1, 1])
+    z_th = (meas.aoa_theta_rad - th) / s_th
+    z_ph = np.angle(np.exp(1j * (meas.aoa_phi_rad - ph))) / s_ph
+    rng = np.random.default_rng(0)
+    rows = []
+    for lo, hi in zip(MULTIPATH_BINS_DB[:-1], MULTIPATH_BINS_DB[1:]):
+        inb = sel & (cb["snr_db"] >= lo) & (cb["snr_db"] < hi)
+        d = inb & meas.valid
+        row = dict(snr_lo_db=lo, snr_hi_db=None if not np.isfinite(hi) else hi,
+                   links=int(inb.sum()), detected=float(d.sum() / max(inb.sum(), 1)))
+        for name, z, sd in (("toa", z_toa, cb["std_toa_s"] * crlb.SPEED_OF_LIGHT),
+                            ("theta", z_th, s_th), ("phi", z_ph, s_ph)):
+            ok = d & np.isfinite(z)
+            row[name] = bootstrap_rms(z[ok], rng) if ok.sum() >= 10 else None
+            # the plain RMSE [m | rad] and the bound's RMS, for scale
+            row[f"{name}_rmse"] = float(np.sqrt(np.mean((z[ok] * sd[ok]) ** 2))) if ok.any() \
+                else None
+            row[f"{name}_crlb_rms"] = float(np.sqrt(np.mean(sd[ok] ** 2))) if ok.any() else None
+        rows.append(row)
+    return dict(scenario=path, seed=seed, links=int(sel.sum()), detected=int(det.sum()),
+                trace_cache_hit=bool(stats["cache_hit"]), model_s=t_model,
+                wall_s=time.perf_counter() - t0, bins=rows)
+
+
+def print_multipath(mp: dict) -> None:
+    print(f"\nmultipath ({mp['scenario']}, true LOS first paths, {mp['links']} links, "
+          f"{mp['detected']} detected; RMSE / sqrt(CRLB) [95 % bootstrap]):")
+    for r in mp["bins"]:
+        hi = "inf" if r["snr_hi_db"] is None else f"{r['snr_hi_db']:.0f}"
+        cells = []
+        for k in ("toa", "theta", "phi"):
+            v = r[k]
+            cells.append("      -       " if v is None else f"{v[0]:5.2f} [{v[1]:.2f}, {v[2]:.2f}]")
+        print(f"  [{r['snr_lo_db']:.0f}, {hi}) dB: {r['links']:4d} links, detected "
+              f"{r['detected']:.2f} | ToA {cells[0]} | zenith {cells[1]} | azimuth {cells[2]}")
+        if r["toa_rmse"] is not None:
+            print(f"      RMSE: ToA {100 * r['toa_rmse']:.2f} cm (bound {100 * r['toa_crlb_rms']:.3f}"
+                  f" cm), zenith {1e3 * r['theta_rmse']:.2f} mrad (bound "
+                  f"{1e3 * r['theta_crlb_rms']:.3f}), azimuth {1e3 * r['phi_rmse']:.2f} mrad "
+                  f"(bound {1e3 * r['phi_crlb_rms']:.3f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--draws", type=int, default=120)
     ap.add_argument("--quick", action="store_true", help="fewer SNR points and draws")
+    ap.add_argument("--multipath-only", action="store_true",
+                    help="only the ray-traced multipath table (benchmarks/results/"
+                         "estimator_multipath.json)")
     args = ap.parse_args()
+    if args.multipath_only:
+        mp = multipath()
+        print_multipath(mp)
+        out = ROOT / "benchmarks" / "results"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "estimator_multipath.json").write_text(json.dumps(mp, indent=2) + "\n")
+        print(f"\nwrote {out / 'estimator_multipath.json'} ({mp['wall_s']:.0f} s)")
+        return
     snrs = [12, 15, 20, 30, 40] if args.quick else [10, 12, 14, 16, 20, 25, 30, 40]
     draws = 60 if args.quick else args.draws
     results, t0 = {}, time.perf_counter()
@@ -186,6 +303,8 @@ def main() -> None:
                 print(f"  {r['snr_post_db']:5.1f} | {r['detected']:.2f} | {f(r['eff_toa'])} | "
                       f"{f(r['eff_theta'])} | {f(r['eff_phi'])} | "
                       f"{(r['rmse_toa_s'] or np.nan) * 3e11:9.3f} | {r['crlb_toa_s'] * 3e11:9.3f}")
+    mp = multipath()
+    print_multipath(mp)
     costs = [cost(8, 64), cost(32, 8 if args.quick else 16)]
     print("\ncost (1024 subcarriers, 3 paths per link, whole chain):")
     for c in costs:
@@ -199,7 +318,8 @@ def main() -> None:
                 numpy=np.__version__, draws=draws, wall_s=time.perf_counter() - t0,
                 snr_definition="post-processing: all pilots, full BS array gain")
     (out / "estimator_vs_crlb.json").write_text(json.dumps(
-        dict(meta=meta, cases=CASES, accuracy=results, cost=costs), indent=2) + "\n")
+        dict(meta=meta, cases=CASES, accuracy=results, multipath=mp, cost=costs), indent=2)
+        + "\n")
     plot(results, out / "estimator_vs_crlb.png")
     print(f"\nwrote {out / 'estimator_vs_crlb.json'} and .png ({meta['wall_s']:.0f} s)")
 
