@@ -124,11 +124,7 @@ def position_errors(gt: Trajectory, est: Trajectory, *, keep_missing: bool = Fal
     """
     gt_at, est_v = associate(gt, est)
     e = np.linalg.norm(est_v.pos_m - gt_at.pos_m, axis=1)
-    if not keep_missing:
-        return e
-    out = np.full(len(est), np.nan)
-    out[est.valid] = e
-    return out
+    return _per_row(est, e) if keep_missing else e
 
 
 def position_errors_hv(gt: Trajectory, est: Trajectory, *, keep_missing: bool = False
@@ -138,11 +134,14 @@ def position_errors_hv(gt: Trajectory, est: Trajectory, *, keep_missing: bool = 
     gt_at, est_v = associate(gt, est)
     d = est_v.pos_m - gt_at.pos_m
     h, v = np.linalg.norm(d[:, :2], axis=1), np.abs(d[:, 2])
-    if not keep_missing:
-        return h, v
-    out_h, out_v = np.full(len(est), np.nan), np.full(len(est), np.nan)
-    out_h[est.valid], out_v[est.valid] = h, v
-    return out_h, out_v
+    return (_per_row(est, h), _per_row(est, v)) if keep_missing else (h, v)
+
+
+def _per_row(est: Trajectory, values: np.ndarray) -> np.ndarray:
+    """Return ``values`` at ``est``'s valid rows spread over all its rows, NaN elsewhere."""
+    out = np.full(len(est), np.nan)
+    out[est.valid] = values
+    return out
 
 
 # --------------------------------------------------------------------------------------------

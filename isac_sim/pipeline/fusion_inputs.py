@@ -38,6 +38,22 @@ def _height(t: float, known_z: float, height_std_m: float, mid: int) -> Measurem
                                       source="height"), np.array([known_z]), track=False, id=mid)
 
 
+def _run_median_per_bs(x: np.ndarray) -> np.ndarray:
+    """Return ``(B, ...)`` the median over the epochs of ``x (E, B, ...)``; a base station never
+    detected (all NaN) gets the median of the others (0 without any)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)      # a base station never detected
+        out = np.nanmedian(x, axis=0)
+    fill = np.nanmedian(out) if np.isfinite(out).any() else 0.0
+    return np.where(np.isfinite(out), out, fill)
+
+
+def _without_persistent(sd: float, bias_sd: float, floor: float) -> float:
+    """Return the white part ``sqrt(sd^2 - bias_sd^2)`` of a reported std (at least ``floor``)
+    whose persistent part ``bias_sd`` a bias state carries (NaN: none)."""
+    return float(np.sqrt(max(sd ** 2 - np.nan_to_num(bias_sd) ** 2, floor ** 2)))
+
+
 def toa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
     """Return ``(B,)`` the prior stds [m] of each base station's range bias: ``c`` times the
     median over the run of the persistent ToA part the measurement model reports
@@ -45,11 +61,7 @@ def toa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
     bt = meas.bias_std_toa_s
     if bt is None or not (np.nan_to_num(bt) > 0).any():
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)      # a base station never detected
-        out = SPEED_OF_LIGHT * np.nanmedian(bt, axis=0)
-    fill = np.nanmedian(out) if np.isfinite(out).any() else 0.0
-    return np.where(np.isfinite(out), out, fill)
+    return SPEED_OF_LIGHT * _run_median_per_bs(bt)
 
 
 def _range_model(u: str, meas: RadioMeasurements, e: int, b: int,
@@ -61,8 +73,7 @@ def _range_model(u: str, meas: RadioMeasurements, e: int, b: int,
     if not (np.isfinite(z) and np.isfinite(sd) and sd > 0):
         return None
     if bias_index is not None:
-        pb = SPEED_OF_LIGHT * np.nan_to_num(meas.bias_std_toa_s[e, b])
-        sd = np.sqrt(max(sd ** 2 - pb ** 2, (1e-3 * sd) ** 2))
+        sd = _without_persistent(sd, SPEED_OF_LIGHT * meas.bias_std_toa_s[e, b], 1e-3 * sd)
     src = meas.bs_names[b]
     return (ToA if u == "toa" else TDoA)(meas.bs_pos_m[b], sd, source=src,
                                          bias_index=bias_index), np.array([z])
@@ -75,11 +86,7 @@ def aoa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
     bt, bp = meas.bias_std_aoa_theta_rad, meas.bias_std_aoa_phi_rad
     if bt is None or bp is None or not (np.nan_to_num(bt) > 0).any():
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)      # a base station never detected
-        out = np.stack([np.nanmedian(bt, axis=0), np.nanmedian(bp, axis=0)], axis=1)
-    fill = np.nanmedian(out) if np.isfinite(out).any() else 0.0
-    return np.where(np.isfinite(out), out, fill)
+    return _run_median_per_bs(np.stack([bt, bp], axis=-1))
 
 
 def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int, bias_index: int | None = None):
@@ -90,10 +97,8 @@ def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int, bias_index: in
     s_t, s_p = getattr(meas, f"std_{u}_theta_rad")[e, b], getattr(meas, f"std_{u}_phi_rad")[e, b]
     if bias_index is not None:
         floor = 1e-3 * min(s_t, s_p) if np.isfinite(min(s_t, s_p)) else 0.0
-        s_t = np.sqrt(max(s_t ** 2 - np.nan_to_num(meas.bias_std_aoa_theta_rad[e, b]) ** 2,
-                          floor ** 2))
-        s_p = np.sqrt(max(s_p ** 2 - np.nan_to_num(meas.bias_std_aoa_phi_rad[e, b]) ** 2,
-                          floor ** 2))
+        s_t = _without_persistent(s_t, meas.bias_std_aoa_theta_rad[e, b], floor)
+        s_p = _without_persistent(s_p, meas.bias_std_aoa_phi_rad[e, b], floor)
     C = _angle_cov(s_t, s_p, getattr(meas, f"corr_{u}")[e, b])
     # An estimate at the array's end-fire edge (e.g. a path from behind the panel, mirrored by
     # the planar array) has an unobservable azimuth: its std runs to 1e13 rad, which carries no

@@ -127,50 +127,43 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     f = centred_freqs(K, grid.pilot_spacing_hz)
     tau_i, j1i = taus[i], j1[i]
     # --- 4. spatial signature of the first path: LS over every detected delay
+    D = _basis(f, tau_i)                                                 # (n, K, P)
+    G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + 1e-9 * K * np.eye(D.shape[2])
+    DhY = np.einsum("lkn,lkm->lnm", np.conj(D).astype(np.complex64), Yf[i]).astype(complex)
+    Sg = np.linalg.solve(G, DhY)                                         # (n, P, M Mu)
+    s1 = Sg[np.arange(len(i)), j1i].reshape(len(i), M, Mu)
+    # the components' total received power over all elements (beam-independent): K-factor
+    p_all = np.sum(np.abs(Sg) ** 2, axis=-1) * np.isfinite(tau_i)
+    p1 = p_all[np.arange(len(i)), j1i]
+    rest = p_all.sum(axis=1) - p1
+    with np.errstate(divide="ignore"):
+        res["k_factor_db"][i] = np.where(rest > 0, 10 * np.log10(p1 / np.where(rest > 0, rest,
+                                                                              1.0)), np.inf)
+    s_bs = np.einsum("lmn,ln->lm", s1, np.conj(w_ue[i]))
+    # noise variance of the LS signature per element: diag((D^H D)^-1) of the first path
+    # (1/K alone; more where another component shares its delay cell)
+    nv = np.real(np.linalg.inv(G)[np.arange(len(i)), j1i, j1i])
     q_beams = (_REFINE_OVERSAMPLING * arr.rows) * (_REFINE_OVERSAMPLING * arr.cols)
-    gamma_ang = cfar_threshold(q_beams, sig.false_alarm_prob)
-
-    def signature(tau, j):
-        """The first path's (component ``j``) spatial signature by LS over the delays
-        ``tau``, its angles, beams, the components' powers and its per-element SNR."""
-        n = len(tau)
-        D = _basis(f, tau)                                               # (n, K, P)
-        G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + 1e-9 * K * np.eye(D.shape[2])
-        DhY = np.einsum("lkn,lkm->lnm", np.conj(D).astype(np.complex64),
-                        Yf[i]).astype(complex)
-        Sg = np.linalg.solve(G, DhY)                                     # (n, P, M Mu)
-        s1 = Sg[np.arange(n), j].reshape(n, M, Mu)
-        # components' total received power over all elements (beam-independent)
-        p_all = np.sum(np.abs(Sg) ** 2, axis=-1) * np.isfinite(tau)
-        s_bs = np.einsum("lmn,ln->lm", s1, np.conj(w_ue[i]))
-        # noise variance of the LS signature per element: diag((D^H D)^-1) of the first
-        # path (1/K alone; more where another component shares its delay cell)
-        nv = np.real(np.linalg.inv(G)[np.arange(n), j, j])
-        U, V, Gs = extract_angles(s_bs, bs_yz, arr.rows, arr.cols, arr.spacing_wavelengths,
-                                  noise_var=nv, threshold=gamma_ang, max_sources=2,
-                                  oversampling=_REFINE_OVERSAMPLING)
-        # the first path's direction: the strongest plane wave at its delay (a second one in
-        # the same delay cell, e.g. a ground bounce, is fitted jointly so it does not bias it)
-        js = np.argmax(np.abs(Gs), axis=1)
-        u1, v1 = U[np.arange(n), js], V[np.arange(n), js]
-        a1 = steering(bs_yz, _k_of_uv(u1, v1)) / np.sqrt(M)
-        ue = (np.full(n, np.nan), np.full(n, np.nan))
-        if Mu > 1:
-            s_ue = np.einsum("lmn,lm->ln", s1, np.conj(a1))
-            uu1, vu1 = coarse_uv(s_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
-                                 _REFINE_OVERSAMPLING)
-            uu1, vu1, _ = refine_uv(s_ue, ue_yz, uu1, vu1, fix_u=ua.cols == 1,
-                                    fix_v=ua.rows == 1)
-            b1 = steering(ue_yz, _k_of_uv(uu1, vu1)) / np.sqrt(Mu)
-            ue = uv_to_angles(uu1, vu1)
-        else:
-            b1 = np.ones((n, 1))
-        # the plane wave's per-element SNR in the signature: |gain|^2 / nv (thermal noise 1)
-        snr_elem = np.abs(Gs[np.arange(n), js]) ** 2 / np.maximum(nv, 1e-300)
-        return dict(u1=u1, v1=v1, a1=a1, b1=b1, ue=ue, p_all=p_all, nv=nv, snr_elem=snr_elem)
-
-    sg = signature(tau_i, j1i)
-    a1, b1 = sg["a1"], sg["b1"]
+    U, V, Gs = extract_angles(s_bs, bs_yz, arr.rows, arr.cols, arr.spacing_wavelengths,
+                              noise_var=nv, threshold=cfar_threshold(q_beams,
+                                                                     sig.false_alarm_prob),
+                              max_sources=2, oversampling=_REFINE_OVERSAMPLING)
+    # the first path's direction: the strongest plane wave at its delay (a second one in the
+    # same delay cell, e.g. a ground bounce, is fitted jointly so it does not bias it)
+    js = np.argmax(np.abs(Gs), axis=1)
+    u1, v1 = U[np.arange(len(i)), js], V[np.arange(len(i)), js]
+    # its per-element SNR in the signature, |gain|^2 / nv (thermal noise 1): the AoA bound's input
+    snr_elem = np.abs(Gs[np.arange(len(i)), js]) ** 2 / np.maximum(nv, 1e-300)
+    a1 = steering(bs_yz, _k_of_uv(u1, v1)) / np.sqrt(M)
+    if Mu > 1:
+        s_ue = np.einsum("lmn,lm->ln", s1, np.conj(a1))
+        uu1, vu1 = coarse_uv(s_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
+                             _REFINE_OVERSAMPLING)
+        uu1, vu1, _ = refine_uv(s_ue, ue_yz, uu1, vu1, fix_u=ua.cols == 1, fix_v=ua.rows == 1)
+        b1 = steering(ue_yz, _k_of_uv(uu1, vu1)) / np.sqrt(Mu)
+        res["theta_ue"][i], res["phi_ue"][i] = uv_to_angles(uu1, vu1)
+    else:
+        b1 = np.ones((len(i), 1))
     # --- 5. re-beamform towards the first path and extract the components again there: in
     # the beam where the first path is strongest, a path merged with it in another beam (a
     # ground bounce, a reflection off the next wall) separates, and a first path taken from a
@@ -182,19 +175,16 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     t_sel = tau_i[r_i, j1i]
     cell = 1.0 / (K * grid.pilot_spacing_hz)
     c = ls_amplitudes(z1, f, tau_i)
-    D = _basis(f, tau_i)
     others = np.einsum("lkn,ln->lk", D, c) - D[r_i, :, j1i] * c[r_i, j1i, None]
     t1 = newton_delay(z1 - others, f, t_sel)
     tau_i = tau_i.copy()
     tau_i[r_i, j1i] = t1
     # the extraction's threshold is on the disturbance floor left by the sweep's components
     # (thermal unless phase-noise ICI raises it: ICI is no path)
-    c = ls_amplitudes(z1, f, tau_i)
-    floor = np.sum(np.abs(z1 - np.einsum("lkn,ln->lk", _basis(f, tau_i), c)) ** 2, axis=1) \
-        / np.maximum(K - np.isfinite(tau_i).sum(axis=1), 1)
+    level = np.ceil(np.log2(np.maximum(_disturbance(z1, f, tau_i), 1.0)))
     t_b = np.full((len(i), sig.max_paths), np.nan)
-    for lvl in np.unique(np.ceil(np.log2(np.maximum(floor, 1.0)))):
-        rows = np.flatnonzero(np.ceil(np.log2(np.maximum(floor, 1.0))) == lvl)
+    for lvl in np.unique(level):
+        rows = np.flatnonzero(level == lvl)
         t_b[rows], _ = extract(z1[rows], grid.pilot_spacing_hz, threshold=gamma * 2.0 ** lvl,
                                max_paths=sig.max_paths, tau_start_s=tau_start_s,
                                oversampling=sig.delay_oversampling)
@@ -215,27 +205,28 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     c = ls_amplitudes(z1, f, tau_fit)
     # disturbance power per pilot from the fit residual: the thermal floor (1) unless phase
     # noise ICI or unresolved residue raise it, which then lowers the SNR behind the stds
-    n_fit = np.isfinite(tau_fit).sum(axis=1)
-    resid = z1 - np.einsum("lkn,ln->lk", _basis(f, tau_fit), c)
-    s2 = np.maximum(1.0, np.sum(np.abs(resid) ** 2, axis=1) / np.maximum(K - n_fit, 1))
+    s2 = np.maximum(1.0, _disturbance(z1, f, tau_fit, c))
     c1 = c[r_i, j_first]
-    p_all = sg["p_all"]                  # the sweep beam's components (step 4), first = j1i
-    p1 = p_all[r_i, j1i]
-    rest = p_all.sum(axis=1) - p1
-    with np.errstate(divide="ignore"):
-        res["k_factor_db"][i] = np.where(rest > 0, 10 * np.log10(p1 / np.where(rest > 0, rest,
-                                                                              1.0)), np.inf)
     res["tau"][i] = t1
     res["snr_post"][i] = K * np.abs(c1) ** 2 / s2
     rest_frac = np.where(p1 > 0, rest / np.where(p1 > 0, p1, 1.0), 0.0)
     res["power_post"][i] = K * np.abs(c1) ** 2 * (1.0 + rest_frac)
     res["std_tau"][i] = _first_delay_std(f, tau_fit, c, j_first, s2)
     # per-element SNR behind the AoA bound: the signature's, over the disturbance
-    res["snr_elem_bs"][i] = sg["snr_elem"] / s2
-    u1, v1 = sg["u1"], sg["v1"]
-    res["theta_ue"][i], res["phi_ue"][i] = sg["ue"]
+    res["snr_elem_bs"][i] = snr_elem / s2
     res["theta_bs"][i], res["phi_bs"][i] = uv_to_angles(u1, v1)
     return res
+
+
+def _disturbance(z: np.ndarray, f: np.ndarray, tau: np.ndarray,
+                 amp: np.ndarray | None = None) -> np.ndarray:
+    """Return ``(n,)`` the residual power per pilot of the LS fit of delays ``tau (n, P)``
+    (NaN: unused) to ``z (n, K)``, per degree of freedom (``amp``: the fit's amplitudes, else
+    solved)."""
+    c = ls_amplitudes(z, f, tau) if amp is None else amp
+    resid = z - np.einsum("lkn,ln->lk", _basis(f, tau), c)
+    return np.sum(np.abs(resid) ** 2, axis=1) / np.maximum(z.shape[1]
+                                                         - np.isfinite(tau).sum(axis=1), 1)
 
 
 def _first_delay_std(f: np.ndarray, tau: np.ndarray, amp: np.ndarray, j: np.ndarray,
