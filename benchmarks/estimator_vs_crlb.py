@@ -15,7 +15,8 @@
    are drawn per link (azimuth +-45 deg, zenith 80..100 deg), delays uniformly over 5..80 % of
    the pilot grid's unambiguous window.
    The efficiency ratio is RMSE / sqrt(CRLB) (1 = efficient); below the detection threshold
-   (CFAR, P_fa 1e-4 per link over 3 beams x 256 pilots: 12.4 dB here) links are missed, and near it outliers
+   (CFAR, P_fa 1e-4 per link over 256 pilots x 64 beams x 3 visited: 13.3 dB at 28 GHz) links
+   are missed, and near it outliers
    make the ratio explode (the threshold effect of ML delay estimation).
 
 2. Multipath (:func:`multipath`): the chain on the ray-traced links of
@@ -78,8 +79,9 @@ def accuracy(case: dict, snrs_db, draws: int, estimator: str, seed: int) -> list
     grid = PilotGrid(case["num_subcarriers"], case["bandwidth_hz"], case["comb"])
     arr = ArrayConfig(rows=case["rows"], cols=case["rows"])
     sig = SignalConfig(estimator=estimator)
-    # the model's threshold (detection_threshold): P_fa per link over all searched beams
-    gamma = cfar_threshold(grid.num_pilots * sig.delay_beams, sig.false_alarm_prob)
+    # the model's threshold (detection_threshold): P_fa per link over its whole search
+    gamma = cfar_threshold(grid.num_pilots * arr.num_elements * sig.delay_beams,
+                           sig.false_alarm_prob)
     M = arr.num_elements
     rows = []
     for snr_db in snrs_db:
@@ -114,7 +116,8 @@ def cost(rows_cols: int, links: int, seed: int = 0) -> dict:
     grid = PilotGrid(1024, 2e9, 1)
     arr = ArrayConfig(rows=rows_cols, cols=rows_cols)
     sig = SignalConfig()
-    gamma = cfar_threshold(grid.num_pilots * sig.delay_beams, sig.false_alarm_prob)
+    gamma = cfar_threshold(grid.num_pilots * arr.num_elements * sig.delay_beams,
+                           sig.false_alarm_prob)
     rng = np.random.default_rng(seed)
     Y, *_ = _draw_links(rng, 2, grid, arr, 40.0, paths=3)        # warm-up
     estimate_links(Y, grid, arr, UE, sig, gamma, -10e-9)

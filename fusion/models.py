@@ -118,28 +118,39 @@ class AoA(MeasurementModel):
     """Zenith and azimuth [rad] of the UE seen from a base-station array ``(s, R_world_array)``.
     ``cov_rad2`` (2, 2) over ``(theta, phi)``; ``bias_index``: where the array's AoA bias pair
     sits in the state (:meth:`fusion.state.StateLayout.aoa_bias_index`), added to the angles
-    (None: no bias state)."""
+    (None: no bias state). ``front_side``: the array is planar and reports a back-side arrival
+    as its front-side mirror (local ``d_x -> |d_x|``, ``phi -> pi - phi``), so ``h`` predicts
+    the mirror too."""
 
     kind = "aoa"
     dim = 2
     angle_rows = (1,)
 
     def __init__(self, bs_pos_m, R_world_array, cov_rad2, *, source=None,
-                 bias_index: int | None = None):
+                 bias_index: int | None = None, front_side: bool = False):
         self.s = np.asarray(bs_pos_m, dtype=float)
         self.Rwa = np.asarray(R_world_array, dtype=float)
         self.bias_index = bias_index
+        self.front_side = bool(front_side)
         super().__init__(cov_rad2, source=source)
 
+    def _local(self, x):
+        """The UE's direction in the array frame, mirrored to the front where reported so,
+        and the mirror ``F`` (3, 3) applied."""
+        d = self.Rwa.T @ (x[POS] - self.s)
+        F = np.diag([-1.0, 1.0, 1.0]) if self.front_side and d[0] < 0 else np.eye(3)
+        return F @ d, F
+
     def h(self, x):
-        a = angles_of(self.Rwa.T @ (x[POS] - self.s))
+        a = angles_of(self._local(x)[0])
         if self.bias_index is not None:
             a = a + x[self.bias_index:self.bias_index + 2]
         return a
 
     def H(self, x):
         J = np.zeros((2, len(x)))
-        J[:, POS] = angles_jacobian(self.Rwa.T @ (x[POS] - self.s)) @ self.Rwa.T
+        d, F = self._local(x)
+        J[:, POS] = angles_jacobian(d) @ F @ self.Rwa.T
         if self.bias_index is not None:
             J[:, self.bias_index:self.bias_index + 2] = np.eye(2)
         return J
@@ -147,23 +158,30 @@ class AoA(MeasurementModel):
 
 class AoD(MeasurementModel):
     """Zenith and azimuth [rad] of the base station ``s`` seen from the UE, in the body frame
-    (level body at the state's yaw). ``cov_rad2`` (2, 2) over ``(theta, phi)``."""
+    (level body at the state's yaw). ``cov_rad2`` (2, 2) over ``(theta, phi)``.
+    ``front_side``: the UE's planar array reports a back-side arrival as its front mirror."""
 
     kind = "aod"
     dim = 2
     angle_rows = (1,)
 
-    def __init__(self, bs_pos_m, cov_rad2, *, source=None):
+    def __init__(self, bs_pos_m, cov_rad2, *, source=None, front_side: bool = False):
         self.s = np.asarray(bs_pos_m, dtype=float)
+        self.front_side = bool(front_side)
         super().__init__(cov_rad2, source=source)
 
+    def _mirror(self, d):
+        return np.diag([-1.0, 1.0, 1.0]) if self.front_side and d[0] < 0 else np.eye(3)
+
     def h(self, x):
-        return angles_of(rot_z(x[YAW]).T @ (self.s - x[POS]))
+        d = rot_z(x[YAW]).T @ (self.s - x[POS])
+        return angles_of(self._mirror(d) @ d)
 
     def H(self, x):
         Rt = rot_z(x[YAW]).T
         w = self.s - x[POS]
-        Ja = angles_jacobian(Rt @ w)
+        F = self._mirror(Rt @ w)
+        Ja = angles_jacobian(F @ Rt @ w) @ F
         J = np.zeros((2, len(x)))
         J[:, POS] = -Ja @ Rt
         J[:, YAW] = Ja @ (drot_z(x[YAW]).T @ w)

@@ -235,10 +235,12 @@ class SignalConfig(Strict):
     max_paths: Annotated[int, Field(ge=1, le=32)] = 8
     """Most multipath components extracted per link before the first one is picked."""
     false_alarm_prob: Annotated[float, Field(gt=0, lt=1)] = 1e-4
-    """Probability that noise alone crosses the detection threshold somewhere in the delay
-    windows of one link's searched beams; sets the CFAR threshold ``ln(K beams / P_fa)`` on
-    the component SNR (the higher of it and ``detection_snr_db`` applies). A false alarm
-    before the first path is a gross ToA outlier."""
+    """Probability that noise alone crosses the detection threshold somewhere in one link's
+    search (``K`` delay cells x the ``M_bs M_ue`` orthogonal beams the sweep maximises over,
+    for each of the ``delay_beams`` visited: a union bound, so the measured rate is lower);
+    sets the CFAR threshold on the component SNR (the higher of it and ``detection_snr_db``
+    applies). A false alarm before the first path is a gross ToA outlier. Also the
+    geometric model's ``realistic`` receiver's."""
     delay_beams: Annotated[int, Field(ge=1, le=16)] = 3
     """Strongest distinct beams (a beamwidth apart) on which the delay search runs; the first
     path is the earliest one any of them detects, so a LOS outside the strongest beam is
@@ -266,6 +268,19 @@ class SignalConfig(Strict):
     an array whose single link does not fit is an error."""
 
 
+class GeometricConfig(Strict):
+    """Settings of the geometric model (``measurement.geometric``)."""
+
+    receiver: Literal["ideal", "realistic"] = "ideal"
+    """``ideal``: the earliest path above ``detection_snr_db``, at its own delay and direction,
+    with CRLB-sized Gaussian errors. ``realistic``: what the signal chain configured in
+    ``measurement.signal`` makes of the same paths (:mod:`isac_sim.radio.receiver`): its CFAR
+    threshold at ``signal.false_alarm_prob`` with detection drawn from the measured power,
+    only the ``signal.delay_beams`` strongest beams searched, paths within a resolution cell
+    merged into one biased component, false alarms, and a planar array's front/back
+    ambiguity (docs/radio.md)."""
+
+
 class MeasurementConfig(Strict):
     """How ray-traced paths become measurements (the replaceable measurement layer)."""
 
@@ -291,7 +306,10 @@ class MeasurementConfig(Strict):
     min_std_angle_rad: NonNegFloat = 0.0
     """Floor on the angle standard deviations [rad] (array calibration limits)."""
     signal: SignalConfig = SignalConfig()
-    """Settings of the signal-level model (used when ``model: signal``)."""
+    """Settings of the signal-level model (used when ``model: signal``, and by the geometric
+    model's ``realistic`` receiver, which emulates it)."""
+    geometric: GeometricConfig = GeometricConfig()
+    """Settings of the geometric model (used when ``model: geometric``)."""
 
 
 class MaterialOverride(Strict):
@@ -797,6 +815,7 @@ _FIXES = {
     "missing": "add it",
     "greater_than": "use a positive value",
     "greater_than_equal": "use a larger value",
+    "less_than": "use a smaller value",
     "less_than_equal": "use a smaller value",
     "float_parsing": "give a number",
     "int_parsing": "give an integer",

@@ -51,6 +51,10 @@ BAD = {
     "missing scene file": ({"scene": {"kind": "file", "path": "nowhere/city.xml"}}, "scene.path"),
     "unregistered measurement model": ({"radio.measurement.model": "ray_magic"},
                                        "radio.measurement.model"),
+    "false-alarm probability of 1": ({"radio.measurement.signal.false_alarm_prob": 1.0},
+                                     "radio.measurement.signal.false_alarm_prob"),
+    "unknown geometric receiver": ({"radio.measurement.geometric.receiver": "genie"},
+                                   "radio.measurement.geometric.receiver"),
 }
 
 

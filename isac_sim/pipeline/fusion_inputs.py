@@ -108,8 +108,11 @@ def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int, bias_index: in
         return None
     src = meas.bs_names[b]
     s = meas.bs_pos_m[b]
-    return (AoA(s, meas.bs_rot[b], C, source=src, bias_index=bias_index) if u == "aoa"
-            else AoD(s, C, source=src)), zz
+    if u == "aoa":
+        front = bool(meas.aoa_front_side[b]) if meas.aoa_front_side is not None else False
+        return AoA(s, meas.bs_rot[b], C, source=src, bias_index=bias_index,
+                   front_side=front), zz
+    return AoD(s, C, source=src, front_side=bool(meas.aod_front_side)), zz
 
 
 def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,

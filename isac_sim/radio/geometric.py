@@ -32,7 +32,9 @@ from .link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, 
 from .measurement_model import MeasurementModel, register_measurement_model
 from .measurements import SPEED_OF_LIGHT, RadioMeasurements
 from .models import unit_vector
-from .nlos import element_gain_dbi, estimated_powers, multipath_features
+from .nlos import estimated_powers, los_snr_ref_db, multipath_features
+from .receiver import realistic_first_paths
+from .signal.grid import detection_thresholds, pilot_grid
 from .trace import PathTable
 
 
@@ -71,6 +73,9 @@ class GeometricModel(MeasurementModel):
     def __init__(self, radio):
         super().__init__(radio)
         self.budget = LinkBudget.from_radio(radio)
+        # the realistic receiver emulates the signal chain on its pilot grid and threshold
+        self.grid = pilot_grid(radio)
+        self.thresholds = detection_thresholds(radio, self.grid)
 
     def __call__(self, table: PathTable, rng: np.random.Generator) -> RadioMeasurements:
         """Return noisy first-path measurements for every (epoch, base station) link.
@@ -88,41 +93,59 @@ class GeometricModel(MeasurementModel):
 
         snr_elem_db = lb.element_snr_db(df["power_db"].to_numpy())
         snr_post_db = lb.post_snr_db(snr_elem_db, df["bs"].to_numpy())
-        # earliest detected path per link (rows are sorted by epoch, bs, tau)
-        first = first_detected_paths(df, snr_post_db >= m.detection_snr_db, (E, B),
-                                     snr_post_db=snr_post_db, snr_elem_db=snr_elem_db)
-        valid = first.valid
-        tau = first.grid(first.column("tau_s"))
-        snr_db = first.grid(first.column("snr_post_db"))
-        snr_elem = first.grid(10 ** (first.column("snr_elem_db") / 10))
-        los = first.grid(first.column("los"), False, bool)
-
-        # true angles of the first path in the array frames (downlink departure = uplink AoA
-        # at the BS)
-        k_bs = first.grid(unit_vector(first.column("theta_t"), first.column("phi_t")))
-        k_ue = first.grid(unit_vector(first.column("theta_r"), first.column("phi_r")))
+        realistic = m.geometric.receiver == "realistic"
+        if realistic:
+            fp = self._realistic(table, snr_post_db, rng)
+            valid, tau, los = fp["valid"], fp["tau"], fp["los"]
+            k_bs, k_ue, snr_db = fp["k_bs"], fp["k_ue"], fp["snr_db"]
+            det = fp["detected_rows"]
+        else:
+            # earliest detected path per link (rows are sorted by epoch, bs, tau)
+            det = snr_post_db >= m.detection_snr_db
+            first = first_detected_paths(df, det, (E, B), snr_post_db=snr_post_db)
+            valid = first.valid
+            tau = first.grid(first.column("tau_s"))
+            snr_db = first.grid(first.column("snr_post_db"))
+            los = first.grid(first.column("los"), False, bool)
+            # true angles of the first path (downlink departure = uplink AoA at the BS)
+            k_bs = first.grid(unit_vector(first.column("theta_t"), first.column("phi_t")))
+            k_ue = first.grid(unit_vector(first.column("theta_r"), first.column("phi_r")))
         th_bs, ph_bs = _local_angles(k_bs, table.bs_rot[None, :, :, :])
         th_ue, ph_ue = _local_angles(k_ue, table.ue_rot[:, None, :, :])
 
-        # Cramér-Rao standard deviations at each link's SNR
-        std_toa = toa_std_with_floors(toa_std_s(10 ** (snr_db / 10), radio.bandwidth_hz,
-                                                num_subcarriers=n_sc), m.min_std_toa_s)
-        cov_bs = np.full((E, B, 2, 2), np.inf)
-        for b, bs in enumerate(radio.base_stations):
-            a = bs.array
-            cov_bs[:, b] = upa_angle_cov(th_bs[:, b], ph_bs[:, b], a.rows, a.cols,
-                                         a.spacing_wavelengths, snr_elem[:, b] * n_sc * m_ue)
-        ua = radio.ue_array
-        cov_ue = upa_angle_cov(th_ue, ph_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
-                               snr_elem * n_sc * m_bs[None, :])
-        cov_bs = with_angle_floor(cov_bs, m.min_std_angle_rad)
-        cov_ue = with_angle_floor(cov_ue, m.min_std_angle_rad)
+        def bounds(snr_db_):
+            """ToA std [s] and AoA / AoD covariances [rad²] at post-processing SNRs [dB]."""
+            snr = 10 ** (snr_db_ / 10)
+            std = toa_std_with_floors(toa_std_s(snr, radio.bandwidth_hz, num_subcarriers=n_sc),
+                                      m.min_std_toa_s)
+            cb = np.full((E, B, 2, 2), np.inf)
+            for b, bs in enumerate(radio.base_stations):
+                a = bs.array
+                cb[:, b] = upa_angle_cov(th_bs[:, b], ph_bs[:, b], a.rows, a.cols,
+                                         a.spacing_wavelengths, snr[:, b] / m_bs[b])
+            ua = radio.ue_array
+            cu = upa_angle_cov(th_ue, ph_ue, ua.rows, ua.cols, ua.spacing_wavelengths,
+                               snr / m_ue)
+            return (std, with_angle_floor(cb, m.min_std_angle_rad),
+                    with_angle_floor(cu, m.min_std_angle_rad))
+
+        # Cramér-Rao standard deviations at each link's SNR: the realistic receiver's errors
+        # follow its components' true SNR (and delay bound, nuisance paths included), and it
+        # reports those of the SNR it measured; the ideal one knows the true SNR
+        std_toa, cov_bs, cov_ue = bounds(snr_db)
+        if realistic:
+            std_draw, cov_bs_draw, cov_ue_draw = bounds(fp["snr_true_db"])
+            std_draw = toa_std_with_floors(fp["noise_std_s"], m.min_std_toa_s)
+            std_toa = toa_std_with_floors(fp["std_tau_meas_s"], m.min_std_toa_s)
+        else:
+            std_draw, cov_bs_draw, cov_ue_draw = std_toa, cov_bs, cov_ue
 
         # draws: one stream, fixed order (clock, toa, aoa, aod) so a seed fixes every number
         clock = ue_clock_offsets(table.t_s, m, rng)
-        toa = tau + clock[:, None] + rng.standard_normal((E, B)) * np.where(valid, std_toa, 0.0)
-        aoa_t, aoa_p = _draw_angles(rng, th_bs, ph_bs, cov_bs)
-        aod_t, aod_p = _draw_angles(rng, th_ue, ph_ue, cov_ue)
+        toa = tau + clock[:, None] + rng.standard_normal((E, B)) * np.where(valid, std_draw, 0.0)
+        aoa_t, aoa_p = _draw_angles(rng, th_bs, ph_bs, cov_bs_draw)
+        aod_t, aod_p = _draw_angles(rng, th_ue, ph_ue, cov_ue_draw)
+        aoa_t, aoa_p = np.where(valid, aoa_t, np.nan), np.where(valid, aoa_p, np.nan)
 
         dist = np.linalg.norm(table.ue_pos_m[:, None, :] - table.bs_pos_m[None, :, :], axis=-1)
 
@@ -130,7 +153,6 @@ class GeometricModel(MeasurementModel):
             return np.where(valid, x, np.nan)
 
         # multipath observables of the detected paths (estimated powers), NLOS identification
-        det = snr_post_db >= m.detection_snr_db
         rows = df[det]
         p_hat = estimated_powers(10 ** (snr_post_db[det] / 10), rng)
         # persistent impairments (radio.impairments), drawn last so the draws above do not
@@ -155,13 +177,19 @@ class GeometricModel(MeasurementModel):
             toa = toa + rng.normal(0.0, sig_t, B)[None, :]
             std_toa = np.sqrt(std_toa ** 2 + sig_t ** 2)
             bias_toa = mask(np.full((E, B), sig_t))
+        if realistic:
+            # a planar array reports the front-side mirror of a back-side arrival
+            aoa_p = _front_azimuth(aoa_p, radio.base_stations)
+            if radio.ue_array.rows * radio.ue_array.cols > 1:
+                aod_p = _front_azimuth(aod_p)
         s_at, s_ap, c_a = angle_std_corr(cov_bs)
         s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         feats = multipath_features(rows["epoch"].to_numpy(), rows["bs"].to_numpy(),
                                    rows["tau_s"].to_numpy(), p_hat,
                                    unit_vector(rows["theta_t"].to_numpy(),
                                                rows["phi_t"].to_numpy()),
-                                   (E, B), 10 ** (m.detection_snr_db / 10))
+                                   (E, B), float(self.thresholds.min()) if realistic
+                                   else 10 ** (m.detection_snr_db / 10))
         los_ref = los_snr_ref_db(radio, lb, mask(aoa_t), mask(aoa_p), mask(aod_t), mask(aod_p))
 
         return RadioMeasurements(
@@ -172,28 +200,62 @@ class GeometricModel(MeasurementModel):
             std_toa_s=mask(std_toa), std_aoa_theta_rad=mask(s_at), std_aoa_phi_rad=mask(s_ap),
             corr_aoa=mask(c_a), std_aod_theta_rad=mask(s_dt), std_aod_phi_rad=mask(s_dp),
             corr_aod=mask(c_d), snr_db=mask(snr_db), los=los & valid, clock_offset_s=clock,
-            bias_m=mask(SPEED_OF_LIGHT * tau - dist),
+            bias_m=mask(SPEED_OF_LIGHT * (fp["locked_tau_s"] if realistic else tau) - dist),
             k_factor_db=feats["k_factor_db"],
             first_to_strongest_db=feats["first_to_strongest_db"],
             delay_spread_s=feats["delay_spread_s"], angle_spread_rad=feats["angle_spread_rad"],
             los_snr_ref_db=mask(los_ref), carrier_hz=float(radio.frequency_hz),
             link_power_db=mask(feats["link_power_db"]), bias_std_aoa_theta_rad=bias_t,
-            bias_std_aoa_phi_rad=bias_p, bias_std_toa_s=bias_toa)
+            bias_std_aoa_phi_rad=bias_p, bias_std_toa_s=bias_toa,
+            aoa_front_side=(tuple(bs.array.num_elements > 1 for bs in radio.base_stations)
+                            if realistic else None),
+            aod_front_side=(radio.ue_array.num_elements > 1) if realistic else None)
+
+    def _realistic(self, table: PathTable, snr_post_db: np.ndarray,
+                   rng: np.random.Generator) -> dict:
+        """The realistic receiver's first paths (:mod:`isac_sim.radio.receiver`) as ``(E, B)``
+        grids: ``valid``, ``tau`` [s] (its deterministic part), ``k_bs`` / ``k_ue``
+        ``(E, B, 3)`` estimated directions in the world frame, ``snr_db`` measured,
+        ``snr_true_db``, ``noise_std_s`` (the delay noise still to draw) and ``std_tau_meas_s``
+        (the reported bound) [s], ``los`` (scoring: the locked
+        path is the LOS and the estimate within half a resolution cell of it),
+        ``locked_tau_s`` that path's delay, ``detected_rows``."""
+        radio = self.radio
+        E, B = table.num_epochs, len(table.bs_names)
+        m = radio.measurement
+        offset_std = np.hypot(m.clock_offset_std_s, radio.impairments.bs_timing_std_s)
+        tau_start = -(5.0 * offset_std + 0.02 * self.grid.unambiguous_delay_s)
+        r = realistic_first_paths(table, radio, 10 ** (snr_post_db / 10), self.grid,
+                                  self.thresholds, tau_start, rng)
+        df = table.paths
+        row = r["row"]
+        has = row >= 0
+        take = np.where(has, row, 0)
+        locked = np.where(has, df["tau_s"].to_numpy()[take], np.nan)
+        # a false alarm is scored against the earliest traced path of its link
+        first_tau = np.full((E, B), np.nan)
+        g = df.groupby(["epoch", "bs"], sort=False)["tau_s"].min()
+        first_tau[g.index.get_level_values(0), g.index.get_level_values(1)] = g.to_numpy()
+        locked = np.where(r["false_alarm"], first_tau, locked)
+        los = has & df["los"].to_numpy()[take].astype(bool) & \
+            (np.abs(r["tau_s"] - locked) < 0.5 / radio.bandwidth_hz)
+        k_bs = np.einsum("bij,ebj->ebi", table.bs_rot, r["k_bs"])
+        k_ue = np.einsum("eij,ebj->ebi", table.ue_rot, r["k_ue"])
+        with np.errstate(divide="ignore"):
+            return dict(valid=r["valid"], tau=r["tau_s"], k_bs=k_bs, k_ue=k_ue,
+                        snr_db=10 * np.log10(r["snr_meas"]),
+                        snr_true_db=10 * np.log10(np.maximum(r["snr_true"], 1e-30)),
+                        noise_std_s=r["noise_std_s"], std_tau_meas_s=r["std_tau_meas_s"],
+                        los=los & r["valid"], locked_tau_s=locked,
+                        detected_rows=r["detected_rows"])
 
 
-def los_snr_ref_db(radio, lb: LinkBudget, aoa_theta, aoa_phi, aod_theta, aod_phi) -> np.ndarray:
-    """Return ``(E, B)`` the post-processing SNR [dB] a free-space LOS path would have at 1 m
-    along the measured angles: ``P_tx - N0 + 10 log10(N M_ue M_bs) + G_bs(AoA) + G_ue(AoD)
-    - 20 log10(4 pi f / c)``, ``G`` the element gains [dBi] of the configured patterns (what
-    the receiver knows of its link budget). A UE without an AoD estimate (one antenna) uses
-    its pattern's gain at the horizon when it is not isotropic."""
-    E, B = aoa_theta.shape
-    g_bs = np.stack([element_gain_dbi(bs.array.pattern, aoa_theta[:, b], aoa_phi[:, b])
-                     for b, bs in enumerate(radio.base_stations)], axis=1)
-    pat = radio.ue_array.pattern
-    th = np.where(np.isfinite(aod_theta), aod_theta, np.pi / 2)
-    ph = np.where(np.isfinite(aod_phi), aod_phi, 0.0)
-    g_ue = element_gain_dbi(pat, th, ph)
-    fspl_1m = 20 * np.log10(4 * np.pi * radio.frequency_hz / SPEED_OF_LIGHT)
-    proc = 10 * np.log10(lb.num_subcarriers * lb.ue_elements * lb.bs_elements)[None, :]
-    return lb.tx_power_dbm - lb.noise_dbm + proc + g_bs + g_ue - fspl_1m
+def _front_azimuth(phi: np.ndarray, base_stations=None) -> np.ndarray:
+    """Return azimuths [rad] mirrored to the front side of a planar array (``|phi| <= pi/2``:
+    ``phi -> pi - phi``); with ``base_stations``, only the columns of arrays with more than
+    one element (a single element measures no angle)."""
+    mirrored = np.where(np.abs(phi) > np.pi / 2, np.angle(np.exp(1j * (np.pi - phi))), phi)
+    if base_stations is None:
+        return mirrored
+    planar = np.array([bs.array.rows * bs.array.cols > 1 for bs in base_stations])
+    return np.where(planar[None, :], mirrored, phi)

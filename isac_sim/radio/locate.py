@@ -51,6 +51,7 @@ class _Problem:
     ang: np.ndarray        # (E, B, 2) measured (theta, phi) [rad], 0 where unusable
     W_aoa: np.ndarray      # (E, B, 2, 2) angle information [rad^-2], 0 where unusable
     rank: np.ndarray       # (E, B) number of scalar measurements the link contributes
+    front: np.ndarray      # (B,) bool: the array reports front-side mirrored azimuths
 
     @property
     def kp(self) -> int:
@@ -62,7 +63,8 @@ class _Problem:
 
     def take(self, idx: np.ndarray) -> "_Problem":
         return _Problem(self.s, self.R, self.dims, self.bias, self.z0[idx], self.rho[idx],
-                        self.w_toa[idx], self.ang[idx], self.W_aoa[idx], self.rank[idx])
+                        self.w_toa[idx], self.ang[idx], self.W_aoa[idx], self.rank[idx],
+                        self.front)
 
     def position(self, X: np.ndarray) -> np.ndarray:
         """Full 3-D positions ``(E, 3)`` from unknowns ``X (E, k)``."""
@@ -106,8 +108,10 @@ def _build(meas: RadioMeasurements, use: Sequence[str], solve_height: bool,
     ang = np.where(ok_a[..., None], ang, 0.0)
     rank = ok_t.astype(int) + (W[..., 0, 0] > 0) + (W[..., 1, 1] > 0)
     dims = (0, 1, 2) if solve_height else (0, 1)
+    front = np.asarray(meas.aoa_front_side if meas.aoa_front_side is not None
+                       else np.zeros(B, bool), dtype=bool)
     return _Problem(np.asarray(meas.bs_pos_m, float), np.asarray(meas.bs_rot, float), dims,
-                    bias, z0, rho, w_toa, ang, W, rank)
+                    bias, z0, rho, w_toa, ang, W, rank, front)
 
 
 def _normal(X: np.ndarray, pb: _Problem, active: np.ndarray
@@ -139,10 +143,10 @@ def _normal(X: np.ndarray, pb: _Problem, active: np.ndarray
 
     W = np.where(active[..., None, None], pb.W_aoa, 0.0)
     if np.any(W != 0):
-        th, ph = models.aoa_local(p, pb.s[None], pb.R[None])
+        th, ph = models.aoa_local(p, pb.s[None], pb.R[None], pb.front[None])
         r = np.stack([pb.ang[..., 0] - th, models.wrap_angle(pb.ang[..., 1] - ph)], -1)
         H = np.zeros((E, B, 2, k))
-        H[..., :kp] = models.aoa_jacobian(p, pb.s[None], pb.R[None])[..., dims]
+        H[..., :kp] = models.aoa_jacobian(p, pb.s[None], pb.R[None], pb.front[None])[..., dims]
         use = np.any(W != 0, axis=(-1, -2)) & np.all(np.isfinite(H), axis=(-1, -2))
         W = np.where(use[..., None, None], W, 0.0)
         r = np.where(use[..., None], r, 0.0)
@@ -225,6 +229,37 @@ def _init_aoa(pb: _Problem, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return x, ok
 
 
+def _front_back_start(pb: _Problem, active: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Return starting positions ``(E, kp)`` that respect a planar array's front/back
+    ambiguity: an array that reports back-side arrivals mirrored (``pb.front``) puts each of
+    its single-link fixes ``s + rho R k`` on either side, so every link's front and back
+    candidates and the given start ``x`` are scored by the weighted residuals of all links, and
+    the best one per epoch is kept (the mirror a naive start would lock onto fits badly)."""
+    m = active & (pb.w_toa > 0) & (pb.rank == 3)
+    if not m.any():
+        return x
+    k_loc = models.unit_vector(pb.ang[..., 0], pb.ang[..., 1])            # (E, B, 3)
+    cands = [x]
+    for flip in (False, True):
+        kl = k_loc.copy()
+        if flip:
+            kl[..., 0] = np.where(pb.front[None], -kl[..., 0], kl[..., 0])
+        kw = (pb.R[None] @ kl[..., None])[..., 0]
+        fix = pb.s[None] + pb.rho[..., None] * kw                          # (E, B, 3)
+        for b in range(pb.s.shape[0]):
+            if flip and not pb.front[b]:
+                continue
+            c = np.where(m[:, b, None], fix[:, b][:, list(pb.dims)], np.nan)
+            cands.append(c)
+    best, cost = x.copy(), np.full(x.shape[0], np.inf)
+    for c in cands:
+        ok = np.all(np.isfinite(c), axis=1)
+        chi2, _, _ = _normal(np.where(ok[:, None], c, 0.0), pb, active)
+        better = ok & np.isfinite(chi2) & (chi2 < cost)
+        best[better], cost[better] = c[better], chi2[better]
+    return best
+
+
 def _initial(pb: _Problem, active: np.ndarray) -> np.ndarray:
     """Return starting unknowns ``(E, k)``: the first closed form that applies per epoch."""
     E = active.shape[0]
@@ -244,6 +279,8 @@ def _initial(pb: _Problem, active: np.ndarray) -> np.ndarray:
         x[todo] = cen[todo][:, dims]
         if 2 in dims:
             x[todo, 2] = pb.z0[todo]
+    if not pb.bias and pb.front.any():
+        x = _front_back_start(pb, active, x)
     if not pb.bias:
         return x
     # Bias that best explains the ranges from the starting position (exact without noise).

@@ -74,6 +74,12 @@ class RadioMeasurements:
     # (synchronisation, timing-error group), inside std_toa_s
     bias_std_toa_s: np.ndarray | None = None
     carrier_hz: float | None = None                  # carrier frequency [Hz]
+    # (B,) per base station: its azimuths are a planar array's front-side mirror of back-side
+    # arrivals (phi -> pi - phi where |phi| > pi/2), as a real panel reports them; positioning
+    # and fusion then mirror their predictions the same way. None: true angles (ideal).
+    aoa_front_side: tuple[bool, ...] | None = None
+    # the same for the UE array's AoDs (one UE array); None: true angles
+    aod_front_side: bool | None = None
 
     @property
     def num_epochs(self) -> int:
@@ -88,7 +94,8 @@ class RadioMeasurements:
         kw = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name in ("bs_names", "bs_pos_m", "bs_rot", "notes", "carrier_hz") or v is None:
+            if f.name in ("bs_names", "bs_pos_m", "bs_rot", "notes", "carrier_hz",
+                          "aoa_front_side", "aod_front_side") or v is None:
                 kw[f.name] = v
             else:
                 kw[f.name] = v[idx]

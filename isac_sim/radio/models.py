@@ -63,20 +63,38 @@ def range_jacobian(p: np.ndarray, s: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
-def aoa_local(p: np.ndarray, s: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _front(d: np.ndarray, front_side) -> tuple[np.ndarray, np.ndarray]:
+    """Local directions ``d (*, 3)`` with ``d_x`` mirrored to ``>= 0`` where ``front_side``
+    (bool, broadcast over ``*``), and the sign ``(*,)`` applied to ``d_x``."""
+    if front_side is None:
+        return d, np.ones(d.shape[:-1])
+    sign = np.where(np.asarray(front_side, dtype=bool) & (d[..., 0] < 0), -1.0, 1.0)
+    out = d.copy()
+    out[..., 0] = sign * d[..., 0]
+    return out, sign
+
+
+def aoa_local(p: np.ndarray, s: np.ndarray, R: np.ndarray, front_side=None
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(theta, phi)`` [rad], each ``(*)``: the direction of ``p`` seen from ``(s, R)``.
 
     ``p (*, 3)``, ``s (*, 3)`` [m], ``R (*, 3, 3)`` R_world_array. ``theta`` in ``[0, pi]``,
-    ``phi`` in ``(-pi, pi]``.
+    ``phi`` in ``(-pi, pi]``. ``front_side`` (bool, broadcast over ``*``): the array is a planar
+    one that reports a back-side direction as its front-side mirror (``d_x -> |d_x|``,
+    ``phi -> pi - phi``), as the signal chain and the geometric model's ``realistic`` receiver
+    do (:attr:`~isac_sim.radio.measurements.RadioMeasurements.aoa_front_side`).
     """
     d = to_local(np.asarray(p, dtype=float) - np.asarray(s, dtype=float), R)
+    d, _ = _front(d, front_side)
     theta = np.arctan2(np.hypot(d[..., 0], d[..., 1]), d[..., 2])
     phi = wrap_angle(np.arctan2(d[..., 1], d[..., 0]))   # atan2(-0., x < 0) is -pi
     return theta, phi
 
 
-def aoa_jacobian(p: np.ndarray, s: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Return ``d (theta, phi) / d p`` ``(*, 2, 3)`` [rad/m], row 0 theta, row 1 phi.
+def aoa_jacobian(p: np.ndarray, s: np.ndarray, R: np.ndarray, front_side=None) -> np.ndarray:
+    """Return ``d (theta, phi) / d p`` ``(*, 2, 3)`` [rad/m], row 0 theta, row 1 phi
+    (``front_side`` as in :func:`aoa_local`: the mirrored direction's, its ``d_x`` column
+    negated).
 
     In the array frame, with ``r = |d|`` and ``q = hypot(d_x, d_y)``:
     ``d theta / d d_loc = (d_x d_z, d_y d_z, -q^2) / (q r^2)`` and
@@ -86,6 +104,7 @@ def aoa_jacobian(p: np.ndarray, s: np.ndarray, R: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R, dtype=float)
     d = to_local(np.asarray(p, dtype=float) - np.asarray(s, dtype=float), R)
+    d, sign = _front(d, front_side)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
     q2 = x * x + y * y
     q = np.sqrt(q2)
@@ -94,4 +113,5 @@ def aoa_jacobian(p: np.ndarray, s: np.ndarray, R: np.ndarray) -> np.ndarray:
         dtheta = np.stack([x * z / (q * r2), y * z / (q * r2), -q / r2], axis=-1)
         dphi = np.stack([-y / q2, x / q2, np.zeros_like(x)], axis=-1)
     J_loc = np.stack([dtheta, dphi], axis=-2)                       # (*, 2, 3)
+    J_loc[..., 0] = J_loc[..., 0] * sign[..., None]
     return J_loc @ np.swapaxes(R, -1, -2)

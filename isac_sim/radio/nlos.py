@@ -213,3 +213,22 @@ def fault_probability(meas: RadioMeasurements, ue_pos_m: np.ndarray | None = Non
         p = 1.0 / (1.0 + np.exp(-logit))
     p = np.clip(p, min_fault_prob, 1.0 - min_fault_prob)
     return np.where(meas.valid, p, np.nan)
+
+
+def los_snr_ref_db(radio, lb, aoa_theta, aoa_phi, aod_theta, aod_phi) -> np.ndarray:
+    """Return ``(E, B)`` the post-processing SNR [dB] a free-space LOS path would have at 1 m
+    along the measured angles, for link budget ``lb`` (:class:`~isac_sim.radio.link_budget.
+    LinkBudget`) of radio configuration ``radio``: ``P_tx - N0 + 10 log10(N M_ue M_bs) + G_bs(AoA) + G_ue(AoD)
+    - 20 log10(4 pi f / c)``, ``G`` the element gains [dBi] of the configured patterns (what
+    the receiver knows of its link budget). A UE without an AoD estimate (one antenna) uses
+    its pattern's gain at the horizon when it is not isotropic."""
+    E, B = aoa_theta.shape
+    g_bs = np.stack([element_gain_dbi(bs.array.pattern, aoa_theta[:, b], aoa_phi[:, b])
+                     for b, bs in enumerate(radio.base_stations)], axis=1)
+    pat = radio.ue_array.pattern
+    th = np.where(np.isfinite(aod_theta), aod_theta, np.pi / 2)
+    ph = np.where(np.isfinite(aod_phi), aod_phi, 0.0)
+    g_ue = element_gain_dbi(pat, th, ph)
+    fspl_1m = 20 * np.log10(4 * np.pi * radio.frequency_hz / SPEED_OF_LIGHT)
+    proc = 10 * np.log10(lb.num_subcarriers * lb.ue_elements * lb.bs_elements)[None, :]
+    return lb.tx_power_dbm - lb.noise_dbm + proc + g_bs + g_ue - fspl_1m

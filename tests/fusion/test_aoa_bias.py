@@ -29,6 +29,16 @@ def test_layout_places_the_bias_pairs_after_the_clock():
         lay.aoa_bias_index(2)
 
 
+def _fd_jacobian(m, x, h=1e-6):
+    """Central finite differences of ``m.h`` at ``x``."""
+    J = np.zeros((m.dim, len(x)))
+    for k in range(len(x)):
+        e = np.zeros(len(x))
+        e[k] = h
+        J[:, k] = (m.h(x + e) - m.h(x - e)) / (2 * h)
+    return J
+
+
 def test_aoa_with_a_bias_state_adds_it_and_its_jacobian_matches_finite_differences():
     bs = default_base_stations()[1]
     m = AoA(bs.pos_m, bs.R_world_array, np.eye(2) * 1e-4, bias_index=9)
@@ -37,12 +47,7 @@ def test_aoa_with_a_bias_state_adds_it_and_its_jacobian_matches_finite_differenc
     x[9:] = [0.01, -0.02]
     plain = AoA(bs.pos_m, bs.R_world_array, np.eye(2) * 1e-4)
     np.testing.assert_allclose(m.h(x), plain.h(x) + [0.01, -0.02], atol=1e-15)
-    J = np.zeros((2, 11))
-    for k in range(11):
-        e = np.zeros(11)
-        e[k] = 1e-6
-        J[:, k] = (m.h(x + e) - m.h(x - e)) / 2e-6
-    np.testing.assert_allclose(m.H(x), J, atol=1e-7)
+    np.testing.assert_allclose(m.H(x), _fd_jacobian(m, x), atol=1e-7)
 
 
 def test_gauss_markov_bias_keeps_its_stationary_variance_and_decays():
@@ -143,3 +148,25 @@ def _range_biased_run(seed, with_states: bool, sigma_b=0.5, white=0.05):
     n_b = 3 if with_states else 0
     q = replace(QUIET, toa_bias_std_m=(sigma_b,) * n_b)
     return _horizontal_nees(truth, vo, meas, StateLayout(toa_bias=n_b), q, [sigma_b ** 2] * n_b)
+
+
+def test_front_side_aoa_and_aod_predict_a_planar_arrays_mirror_with_consistent_jacobians():
+    # a UE behind the array (local d_x < 0): the panel reports phi -> pi - phi, and so must h
+    from fusion import AoD
+
+    R = np.eye(3)                                   # array facing world +x
+    s = np.array([0.0, 0.0, 20.0])
+    x = np.zeros(9)
+    x[:3] = [-30.0, 12.0, 1.5]
+    x[3] = 0.3                                       # yaw
+    plain = AoA(s, R, np.eye(2) * 1e-4)
+    front = AoA(s, R, np.eye(2) * 1e-4, front_side=True)
+    th, ph = plain.h(x)
+    assert abs(ph) > np.pi / 2
+    np.testing.assert_allclose(front.h(x), [th, np.pi - ph], atol=1e-12)
+    x_front = x.copy()
+    x_front[0] = 30.0                                # in front: no mirror
+    np.testing.assert_allclose(front.h(x_front), plain.h(x_front), atol=1e-15)
+    for m in (front, AoD(s, np.eye(2) * 1e-4, front_side=True)):
+        for xx in (x, x_front):
+            np.testing.assert_allclose(m.H(xx), _fd_jacobian(m, xx), atol=1e-7)

@@ -300,3 +300,48 @@ def test_default_scenario_size_is_fast():
     fix = locate(meas, known_z=Z_UE)
     assert time.perf_counter() - t0 < 1.0
     assert fix.valid.all()
+
+
+def test_a_planar_arrays_front_side_azimuths_locate_the_ue_behind_it():
+    # two arrays facing +x; the UE is behind one of them. A planar array reports the mirror
+    # (phi -> pi - phi); positioning that knows it (aoa_front_side) finds the UE, positioning
+    # that takes the mirror as the true direction does not
+    from dataclasses import replace
+
+    from isac_sim.radio import models
+    from isac_sim.radio.locate import locate
+    from isac_sim.radio.measurements import RadioMeasurements, SPEED_OF_LIGHT
+
+    ue = np.array([[-30.0, 20.0, 1.5]])
+    s = np.array([[0.0, 0.0, 20.0], [-80.0, 60.0, 20.0]])
+    R = np.stack([np.eye(3), np.eye(3)])
+    th, ph = models.aoa_local(ue[:, None, :], s[None], R[None])
+    th_f, ph_f = models.aoa_local(ue[:, None, :], s[None], R[None], np.array([True, True]))
+    assert abs(ph[0, 0]) > np.pi / 2 and ph_f[0, 0] == pytest.approx(np.pi - ph[0, 0])
+    assert ph_f[0, 1] == pytest.approx(ph[0, 1])              # the other one sees it in front
+    one = np.ones((1, 2))
+    dist = np.linalg.norm(ue[:, None] - s[None], axis=-1)
+    meas = RadioMeasurements(
+        t_s=np.zeros(1), bs_names=("a", "b"), bs_pos_m=s, bs_rot=R, valid=one.astype(bool),
+        toa_s=dist / SPEED_OF_LIGHT, aoa_theta_rad=th_f, aoa_phi_rad=ph_f,
+        aod_theta_rad=np.full((1, 2), np.nan), aod_phi_rad=np.full((1, 2), np.nan),
+        std_toa_s=one * 1e-9, std_aoa_theta_rad=one * 0.01, std_aoa_phi_rad=one * 0.01,
+        corr_aoa=0 * one, std_aod_theta_rad=np.full((1, 2), np.nan),
+        std_aod_phi_rad=np.full((1, 2), np.nan), corr_aod=np.full((1, 2), np.nan),
+        snr_db=30 * one, los=one.astype(bool), clock_offset_s=np.zeros(1), bias_m=0 * one)
+    known = replace(meas, aoa_front_side=(True, True))
+    fix = locate(known, use=("toa", "aoa"), solve_height=False, known_z=1.5, robust=False)
+    assert np.linalg.norm(fix.pos_m[0] - ue[0]) < 1e-3
+    assert fix.chi2[0] < 1e-6
+    naive = locate(meas, use=("toa", "aoa"), solve_height=False, known_z=1.5, robust=False)
+    assert naive.chi2[0] > 100                                 # the mirror does not fit
+    # the Jacobian of the mirrored angles is the finite difference of aoa_local's
+    J = models.aoa_jacobian(ue[:, None, :], s[None], R[None], np.array([True, True]))
+    h = 1e-6
+    for i in range(3):
+        dp = np.zeros(3)
+        dp[i] = h
+        t1, p1 = models.aoa_local((ue + dp)[:, None, :], s[None], R[None], np.array([True, True]))
+        t0, p0 = models.aoa_local((ue - dp)[:, None, :], s[None], R[None], np.array([True, True]))
+        np.testing.assert_allclose(J[0, :, 0, i], (t1 - t0)[0] / (2 * h), atol=1e-6)
+        np.testing.assert_allclose(J[0, :, 1, i], (p1 - p0)[0] / (2 * h), atol=1e-6)

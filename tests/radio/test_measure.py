@@ -170,3 +170,49 @@ def test_base_station_timing_offset_is_a_range_bias_constant_over_the_run():
         offsets += list(e.mean(axis=0))
         assert np.allclose(m.bias_std_toa_s, sig) and np.all(m.std_toa_s >= sig)
     assert np.std(offsets) == pytest.approx(sig, rel=0.3)
+
+
+def _with_echo(table, echo_s, echo_db, phase=1.0):
+    """``table`` with each link's second path moved to ``echo_s`` after the first, ``echo_db``
+    below it, at ``phase`` [rad] relative to it."""
+    df = table.paths.copy()
+    first = df.groupby(["epoch", "bs"])["tau_s"].transform("min")
+    p0 = df.groupby(["epoch", "bs"])["power_db"].transform("max")
+    second = df["depth"].to_numpy() == 2
+    amp = 10 ** ((p0 + echo_db) / 20)
+    df.loc[second, "tau_s"] = (first + echo_s)[second]
+    df.loc[second, "power_db"] = (p0 + echo_db)[second]
+    df.loc[second, "gain_re"] = (amp * np.cos(phase))[second] / 10 ** (p0[second] / 20)
+    df.loc[second, "gain_im"] = (amp * np.sin(phase))[second] / 10 ** (p0[second] / 20)
+    df = df.sort_values(["epoch", "bs", "tau_s"]).reset_index(drop=True)
+    return PathTable(**{**table.__dict__, "paths": df})
+
+
+def _z_std(m, ue):
+    err = SPEED_OF_LIGHT * m.toa_s - np.linalg.norm(ue[:, None] - m.bs_pos_m[None], axis=-1)
+    return np.nanstd(err / (SPEED_OF_LIGHT * m.std_toa_s))
+
+
+def test_realistic_receiver_reduces_to_the_crlb_when_the_echo_is_resolved():
+    from isac_sim.scenario import GeometricConfig, MeasurementConfig
+    ue = np.array([[50.0, 0.0, 1.5]] * 400)
+    table = _with_echo(_table(ue, power_db=-128.0), 30e-9, -6.0)          # 12 cells later
+    radio = _radio(measurement=MeasurementConfig(geometric=GeometricConfig(receiver="realistic")))
+    m = measure(table, radio, np.random.default_rng(1))
+    assert m.valid.all() and m.los.all()
+    assert _z_std(m, ue) == pytest.approx(1.0, abs=0.1)
+    again = measure(table, radio, np.random.default_rng(1))
+    np.testing.assert_array_equal(m.toa_s, again.toa_s)
+
+
+def test_realistic_receiver_errors_exceed_the_crlb_in_an_unresolved_echo():
+    # an echo 10 dB down 0.4 resolution cells after the LOS at 31 dB: the ideal receiver
+    # measures the LOS at its bound; the chain's extraction (and its emulation) cannot
+    from isac_sim.scenario import GeometricConfig, MeasurementConfig
+    ue = np.array([[50.0, 0.0, 1.5]] * 400)
+    table = _with_echo(_table(ue, power_db=-128.0), 1.0e-9, -10.0)
+    ideal = measure(table, _radio(), np.random.default_rng(1))
+    real = measure(table, _radio(measurement=MeasurementConfig(
+        geometric=GeometricConfig(receiver="realistic"))), np.random.default_rng(1))
+    assert _z_std(ideal, ue) == pytest.approx(1.0, abs=0.1)
+    assert _z_std(real, ue) > 1.4

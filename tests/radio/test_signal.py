@@ -372,12 +372,12 @@ def test_link_power_counts_unresolved_paths_against_the_thermal_floor():
 
 def test_first_delay_std_is_the_crlb_with_the_other_paths_as_nuisance():
     from isac_sim.radio.signal.delay import centred_freqs, joint_refine
-    from isac_sim.radio.signal.estimate import _first_delay_std
+    from isac_sim.radio.signal.delay import first_delay_std_s
     K, df = 128, 200e6 / 128
     f = centred_freqs(K, df)
     # one component: the single-path bound
     a = np.array([[10 ** (30 / 20) / np.sqrt(K)]])
-    s1 = _first_delay_std(f, np.array([[100e-9]]), a, np.array([0]), np.array([1.0]))
+    s1 = first_delay_std_s(f, np.array([[100e-9]]), a, np.array([0]), np.array([1.0]))
     assert s1[0] == pytest.approx(crlb.pilot_delay_std_s(np.abs(a[0, 0]) ** 2, f), rel=1e-9)
     # a second one 0.6 cells later: the ML estimate's spread (Monte Carlo, started at the truth)
     # matches the bound with it as a nuisance, twice the single-path one
@@ -388,7 +388,7 @@ def test_first_delay_std_is_the_crlb_with_the_other_paths_as_nuisance():
     z = np.tile(np.exp(-2j * np.pi * f[:, None] * tau[None, :]) @ amp, (L, 1))
     z = z + (rng.standard_normal((L, K)) + 1j * rng.standard_normal((L, K))) / np.sqrt(2)
     t_hat, _ = joint_refine(z, f, np.tile(tau, (L, 1)), iterations=20)
-    bound = _first_delay_std(f, tau[None], amp[None], np.array([0]), np.array([1.0]))[0]
+    bound = first_delay_std_s(f, tau[None], amp[None], np.array([0]), np.array([1.0]))[0]
     single = crlb.pilot_delay_std_s(np.abs(amp[0]) ** 2, f)
     assert bound > 1.5 * single
     assert np.std(t_hat[:, 0]) == pytest.approx(bound, rel=0.15)
@@ -415,3 +415,66 @@ def test_element_phase_errors_are_in_the_reported_aoa_std_and_flagged_as_persist
         assert 0.7 < np.sqrt(np.mean(z ** 2)) < 1.3
     clean = measure_signal(tab, _radio(), np.random.default_rng(1))
     assert np.all(clean.bias_std_aoa_theta_rad == 0)
+
+
+def test_noise_alone_crosses_the_detection_threshold_at_the_configured_rate():
+    # P_fa is per link over its whole search: K delay cells x the orthogonal beams the sweep
+    # maximises over (a threshold over K x delay_beams cells let ~8x P_fa through here)
+    from types import SimpleNamespace
+
+    from isac_sim.radio.signal.beams import angles_to_k
+    from isac_sim.radio.signal.estimate import estimate_links
+    from isac_sim.radio.signal.grid import PilotGrid, detection_threshold
+    from isac_sim.radio.signal.synth import element_yz, synthesize
+    from isac_sim.scenario import ArrayConfig, MeasurementConfig, SignalConfig
+
+    pfa, L = 1e-2, 2000
+    grid = PilotGrid(256, 400e6, 1)
+    arr, ua = ArrayConfig(rows=4, cols=4), ArrayConfig()
+    sig = SignalConfig(false_alarm_prob=pfa)
+    radio = SimpleNamespace(measurement=MeasurementConfig(signal=sig), ue_array=ua,
+                            base_stations=[SimpleNamespace(array=arr)])
+    gamma = detection_threshold(radio, grid)
+    rng = np.random.default_rng(11)
+    k = angles_to_k(np.full((L, 1), np.pi / 2), np.zeros((L, 1)))
+    Y = synthesize(np.zeros((L, 1), complex), np.full((L, 1), 3e-7), k,
+                   np.zeros((L, 1, 3)) + [1, 0, 0], grid, element_yz(4, 4, 0.5),
+                   element_yz(1, 1, 0.5), rng)
+    rate = estimate_links(Y, grid, arr, ua, sig, gamma, -1e-8)["valid"].mean()
+    assert pfa / 5 <= rate <= 2 * pfa, rate
+
+
+def test_the_geometric_realistic_receiver_detects_as_the_signal_chain_does():
+    # the same links (a lone path; LOS with a ground bounce 9 dB down 0.7 cells later, in
+    # antiphase) through the whole signal chain and through the geometric model's emulation
+    from isac_sim.radio.receiver import emulate_links
+    from isac_sim.radio.signal.beams import angles_to_k
+    from isac_sim.radio.signal.delay import cfar_threshold
+    from isac_sim.radio.signal.estimate import estimate_links
+    from isac_sim.radio.signal.grid import PilotGrid
+    from isac_sim.radio.signal.synth import element_yz, synthesize
+    from isac_sim.scenario import ArrayConfig, SignalConfig
+
+    grid = PilotGrid(512, 400e6, 2)
+    K = grid.num_pilots
+    sig = SignalConfig(false_alarm_prob=1e-3)
+    arr, ua = ArrayConfig(rows=8, cols=8), ArrayConfig()
+    gamma = cfar_threshold(K * arr.num_elements * sig.delay_beams, sig.false_alarm_prob)
+    rng = np.random.default_rng(12)
+    L = 400
+    for rel_db, sep in ((-300.0, 0.0), (-9.0, 0.7)):
+        th = rng.uniform(np.radians(85), np.radians(95), L)
+        ph = rng.uniform(-0.7, 0.7, L)
+        k = angles_to_k(np.stack([th, th + 0.02], 1), np.stack([ph, ph], 1))
+        t1 = rng.uniform(2e-7, 6e-7, L)
+        tau = np.stack([t1, t1 + sep / grid.bandwidth_hz], 1)
+        p0 = rng.uniform(-np.pi, np.pi, L)
+        a = np.sqrt(10 ** (14.0 / 10) / K) * np.stack(
+            [np.exp(1j * p0), 10 ** (rel_db / 20) * np.exp(1j * (p0 + np.pi))], 1)
+        Y = synthesize(a / np.sqrt(arr.num_elements), tau, k, np.zeros((L, 2, 3)) + [1, 0, 0],
+                       grid, element_yz(8, 8, 0.5), element_yz(1, 1, 0.5), rng)
+        chain = estimate_links(Y, grid, arr, ua, sig, gamma, -1e-8)["valid"].mean()
+        emu = emulate_links(tau, a, k, k, np.ones((L, 2), bool), grid=grid, arr=arr, ua=ua,
+                            sig=sig, threshold=gamma, tau_start_s=-1e-8, rng=rng).valid.mean()
+        assert 0.2 < chain < 0.95                     # on the threshold's slope
+        assert abs(emu - chain) <= 0.1, (rel_db, chain, emu)

@@ -234,6 +234,31 @@ def extract_ml(z: np.ndarray, spacing_hz: float, *, threshold: float, max_paths:
     return tau, amp
 
 
+def first_delay_std_s(f: np.ndarray, tau: np.ndarray, amp: np.ndarray, j: np.ndarray,
+                     noise_var: np.ndarray) -> np.ndarray:
+    """Return ``(n,)`` the CRLB std [s] of delay ``tau[l, j[l]]`` in the model
+    ``z = sum_p amp_p exp(-j 2 pi f tau_p) + w``, ``w ~ CN(0, noise_var)`` per pilot, with all
+    other delays and every complex amplitude unknown (nuisance): ``var = noise_var / 2
+    [A^-1]_jj``, ``A = Re(J^H P_D^perp J)``, ``J_p = -j 2 pi f amp_p d_p`` (Kay, Fundamentals
+    of Statistical Signal Processing I, §3.9 / 8.9: the complex-amplitude columns projected
+    out). One component alone gives :func:`isac_sim.radio.crlb.pilot_delay_std_s`; a second
+    one within a resolution cell raises it, as it raises the error of any estimator of it.
+    ``tau (n, P)`` (NaN: unused slot), ``amp (n, P)``, ``j (n,)``, ``noise_var (n,)``."""
+    n, P = tau.shape
+    use = np.isfinite(tau)
+    D = _basis(f, tau)
+    J = (-2j * np.pi * f)[None, :, None] * D * amp[:, None, :]
+    G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + (1e-9 * f.size) * np.eye(P)
+    DhJ = np.einsum("lkn,lkp->lnp", np.conj(D), J)
+    A = np.real(np.einsum("lkn,lkp->lnp", np.conj(J), J)
+                - np.einsum("lqn,lqp->lnp", np.conj(DhJ), np.linalg.solve(G, DhJ)))
+    A = np.where(use[:, :, None] & use[:, None, :], A, 0.0) + (~use)[..., None] * np.eye(P)
+    with np.errstate(invalid="ignore"):
+        inv = np.linalg.inv(A + 1e-30 * np.eye(P))
+        var = noise_var / 2.0 * inv[np.arange(n), j, j]
+    return np.where(var > 0, np.sqrt(np.maximum(var, 0.0)), np.inf)
+
+
 def esprit_delays(z: np.ndarray, spacing_hz: float, *, threshold: float, max_paths: int,
                   tau_start_s: float, subarray: int | None = None) -> np.ndarray:
     """Return ESPRIT delay estimates ``(L, max_paths)`` (NaN-padded), strongest first.

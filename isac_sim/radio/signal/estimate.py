@@ -23,7 +23,7 @@ import scipy.fft as sfft
 
 from .beams import beam_grid, beam_power, coarse_uv, extract_angles, refine_uv, uv_to_angles
 from .delay import _basis, centred_freqs, cfar_threshold, extract_esprit, extract_ml, \
-    ls_amplitudes, newton_delay
+    first_delay_std_s, ls_amplitudes, newton_delay
 from .grid import PilotGrid
 from .synth import element_yz, steering
 
@@ -211,7 +211,7 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     res["snr_post"][i] = K * np.abs(c1) ** 2 / s2
     rest_frac = np.where(p1 > 0, rest / np.where(p1 > 0, p1, 1.0), 0.0)
     res["power_post"][i] = K * np.abs(c1) ** 2 * (1.0 + rest_frac)
-    res["std_tau"][i] = _first_delay_std(f, tau_fit, c, j_first, s2)
+    res["std_tau"][i] = first_delay_std_s(f, tau_fit, c, j_first, s2)
     # per-element SNR behind the AoA bound: the signature's, over the disturbance
     res["snr_elem_bs"][i] = snr_elem / s2
     res["theta_bs"][i], res["phi_bs"][i] = uv_to_angles(u1, v1)
@@ -227,31 +227,6 @@ def _disturbance(z: np.ndarray, f: np.ndarray, tau: np.ndarray,
     resid = z - np.einsum("lkn,ln->lk", _basis(f, tau), c)
     return np.sum(np.abs(resid) ** 2, axis=1) / np.maximum(z.shape[1]
                                                          - np.isfinite(tau).sum(axis=1), 1)
-
-
-def _first_delay_std(f: np.ndarray, tau: np.ndarray, amp: np.ndarray, j: np.ndarray,
-                     noise_var: np.ndarray) -> np.ndarray:
-    """Return ``(n,)`` the CRLB std [s] of delay ``tau[l, j[l]]`` in the model
-    ``z = sum_p amp_p exp(-j 2 pi f tau_p) + w``, ``w ~ CN(0, noise_var)`` per pilot, with all
-    other delays and every complex amplitude unknown (nuisance): ``var = noise_var / 2
-    [A^-1]_jj``, ``A = Re(J^H P_D^perp J)``, ``J_p = -j 2 pi f amp_p d_p`` (Kay, Fundamentals
-    of Statistical Signal Processing I, §3.9 / 8.9: the complex-amplitude columns projected
-    out). One component alone gives :func:`isac_sim.radio.crlb.pilot_delay_std_s`; a second
-    one within a resolution cell raises it, as it raises the error of any estimator of it.
-    ``tau (n, P)`` (NaN: unused slot), ``amp (n, P)``, ``j (n,)``, ``noise_var (n,)``."""
-    n, P = tau.shape
-    use = np.isfinite(tau)
-    D = _basis(f, tau)
-    J = (-2j * np.pi * f)[None, :, None] * D * amp[:, None, :]
-    G = np.einsum("lkn,lkp->lnp", np.conj(D), D) + (1e-9 * f.size) * np.eye(P)
-    DhJ = np.einsum("lkn,lkp->lnp", np.conj(D), J)
-    A = np.real(np.einsum("lkn,lkp->lnp", np.conj(J), J)
-                - np.einsum("lqn,lqp->lnp", np.conj(DhJ), np.linalg.solve(G, DhJ)))
-    A = np.where(use[:, :, None] & use[:, None, :], A, 0.0) + (~use)[..., None] * np.eye(P)
-    with np.errstate(invalid="ignore"):
-        inv = np.linalg.inv(A + 1e-30 * np.eye(P))
-        var = noise_var / 2.0 * inv[np.arange(n), j, j]
-    return np.where(var > 0, np.sqrt(np.maximum(var, 0.0)), np.inf)
 
 
 def _strongest_beams(power: np.ndarray, u: np.ndarray, v: np.ndarray, arr, n: int

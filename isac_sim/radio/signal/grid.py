@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .delay import cfar_threshold
+
 BYTES_COMPLEX = 8      # complex64 working tensors
 _WORKSET_FACTOR = 3.0  # temporaries per element of the largest tensor (measured, see docs)
 
@@ -104,3 +106,27 @@ def check_signal_config(radio) -> None:
                 f"{sig.max_memory_mb:g} (fix: raise max_memory_mb if the machine has the "
                 "memory, or use fewer subcarriers, a larger pilot_comb, fewer sweep_taps "
                 "or a smaller array)")
+
+
+def detection_threshold(radio, grid: PilotGrid, array=None) -> float:
+    """Return the linear threshold on a component's post-processing SNR: the higher of
+    ``detection_snr_db`` and the CFAR threshold for ``false_alarm_prob`` over one link's whole
+    search: ``K`` delay cells times the ``M_bs M_ue`` independent (orthogonal) beams of the DFT
+    sweep, for each of the ``delay_beams`` beams the extraction visits (a union bound). The
+    sweep picks its beams as the strongest of all, so a noise peak there is the maximum over
+    that many cells; a threshold over ``K delay_beams`` cells let noise through at ~20x
+    ``false_alarm_prob`` on an 8x8 array. ``array`` one base station's array config; default
+    the largest of the scenario's (the bound every base station meets)."""
+    m = radio.measurement
+    if array is None:
+        m_bs = max(bs.array.num_elements for bs in radio.base_stations)
+    else:
+        m_bs = array.num_elements
+    cells = grid.num_pilots * m_bs * radio.ue_array.num_elements * m.signal.delay_beams
+    return max(10 ** (m.detection_snr_db / 10),
+               cfar_threshold(cells, m.signal.false_alarm_prob))
+
+
+def detection_thresholds(radio, grid: PilotGrid) -> np.ndarray:
+    """Return ``(B,)`` each base station's :func:`detection_threshold` (linear)."""
+    return np.array([detection_threshold(radio, grid, bs.array) for bs in radio.base_stations])

@@ -29,15 +29,14 @@ import numpy as np
 from ...geometry.errors import InputError
 from ..clock import ue_clock_offsets
 from ..crlb import angle_std_corr, pilot_delay_std_s, upa_angle_cov
-from ..geometric import los_snr_ref_db
 from ..link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, \
     with_angle_floor
 from ..measurement_model import MeasurementModel, register_measurement_model
 from ..measurements import SPEED_OF_LIGHT, RadioMeasurements
+from ..nlos import los_snr_ref_db
 from ..models import unit_vector
-from .delay import cfar_threshold
 from .estimate import estimate_links
-from .grid import PilotGrid, link_bytes, pilot_grid
+from .grid import detection_threshold, detection_thresholds, link_bytes, pilot_grid
 from .synth import element_yz, synthesize
 
 __all__ = ["SignalModel", "SignalModelWarning", "detection_threshold", "estimate_links",
@@ -46,15 +45,6 @@ __all__ = ["SignalModel", "SignalModelWarning", "detection_threshold", "estimate
 
 class SignalModelWarning(UserWarning):
     """The signal model ran but its output is degenerate (e.g. nothing detected)."""
-
-
-def detection_threshold(radio, grid: PilotGrid) -> float:
-    """Return the linear threshold on a component's post-processing SNR: the higher of
-    ``detection_snr_db`` and the CFAR threshold for ``false_alarm_prob`` over the delay cells
-    of all ``delay_beams`` searched (``ln(K * beams / P_fa)``)."""
-    m = radio.measurement
-    return max(10 ** (m.detection_snr_db / 10),
-               cfar_threshold(grid.num_pilots * m.signal.delay_beams, m.signal.false_alarm_prob))
 
 
 @dataclass(frozen=True)
@@ -128,7 +118,8 @@ class SignalModel(MeasurementModel):
         super().__init__(radio)
         self.grid = pilot_grid(radio)
         self.budget = LinkBudget.from_radio(radio)
-        self.threshold = detection_threshold(radio, self.grid)
+        self.thresholds = detection_thresholds(radio, self.grid)      # (B,) per array
+        self.threshold = float(self.thresholds.max())
         self.scale = self.budget.amplitude_scale(self.grid.power_boost)
         ua = radio.ue_array
         self.ue_yz = element_yz(ua.rows, ua.cols, ua.spacing_wavelengths)
@@ -203,7 +194,10 @@ class SignalModel(MeasurementModel):
             bias_std_aoa_phi_rad=mask(np.sqrt(cal[..., 1, 1]), fin_b),
             # the per-BS synchronisation error is drawn once per run: a range bias
             bias_std_toa_s=(mask(np.full((E, B), sig.bs_sync_error_std_s))
-                            if sig.bs_sync_error_std_s > 0 else None))
+                            if sig.bs_sync_error_std_s > 0 else None),
+            # a UPA cannot tell front from back: its estimates are front-side (beams.py)
+            aoa_front_side=tuple(bs.array.num_elements > 1 for bs in radio.base_stations),
+            aod_front_side=radio.ue_array.num_elements > 1)
 
     def _calibration_cov(self, g: dict) -> np.ndarray:
         """Return ``(E, B, 2, 2)`` the AoA covariance [rad²] that the element phase errors
@@ -270,7 +264,7 @@ class SignalModel(MeasurementModel):
         window."""
         if df.empty:
             return
-        det = self._path_snr_post(df) >= self.threshold
+        det = self._path_snr_post(df) >= self.thresholds[df["bs"].to_numpy()]
         if not det.any():
             return
         tau = (df["tau_s"].to_numpy() + imp.clock_s[df["epoch"].to_numpy()]
@@ -300,7 +294,8 @@ class SignalModel(MeasurementModel):
         E, B = table.num_epochs, len(table.bs_names)
         df = table.paths
         snr = self._path_snr_post(df) if len(df) else np.zeros(0)
-        first = first_detected_paths(df, snr >= self.threshold, (E, B), snr=snr)
+        gamma = self.thresholds[df["bs"].to_numpy()] if len(df) else np.zeros(0)
+        first = first_detected_paths(df, snr >= gamma, (E, B), snr=snr)
         valid = first.valid
         snr_post = first.grid(first.column("snr"))
         los = first.grid(first.column("los").astype(bool), False, bool)
@@ -348,7 +343,7 @@ class SignalModel(MeasurementModel):
             Y = synthesize(amp[idx], tau[idx], k_bs[idx], k_ue[idx], grid, bs_yz, self.ue_yz,
                            rng, elem_phase_rad=imp.elem_phase_rad[b],
                            phase_noise_linewidth_hz=sig.phase_noise_linewidth_hz)
-            res = estimate_links(Y, grid, arr, ua, sig, self.threshold, tau_start)
+            res = estimate_links(Y, grid, arr, ua, sig, self.thresholds[b], tau_start)
             e = links[idx]
             ok = res["valid"]
             # truth for scoring: the traced path the estimate locked onto
