@@ -206,11 +206,12 @@ def test_realistic_receiver_reduces_to_the_crlb_when_the_echo_is_resolved():
 
 
 def test_realistic_receiver_errors_exceed_the_crlb_in_an_unresolved_echo():
-    # an echo 10 dB down 0.4 resolution cells after the LOS at 31 dB: the ideal receiver
-    # measures the LOS at its bound; the chain's extraction (and its emulation) cannot
+    # an echo 6 dB down 0.14 resolution cells after the LOS at 31 dB (closer than the chain
+    # ever separates two components): the ideal receiver measures the LOS at its bound; the
+    # chain (and its emulation) reports the merged, biased component
     from isac_sim.scenario import GeometricConfig, MeasurementConfig
     ue = np.array([[50.0, 0.0, 1.5]] * 400)
-    table = _with_echo(_table(ue, power_db=-128.0), 1.0e-9, -10.0)
+    table = _with_echo(_table(ue, power_db=-128.0), 0.35e-9, -6.0)
     ideal = measure(table, _radio(), np.random.default_rng(1))
     real = measure(table, _radio(measurement=MeasurementConfig(
         geometric=GeometricConfig(receiver="realistic"))), np.random.default_rng(1))

@@ -478,3 +478,41 @@ def test_the_geometric_realistic_receiver_detects_as_the_signal_chain_does():
                             sig=sig, threshold=gamma, tau_start_s=-1e-8, rng=rng).valid.mean()
         assert 0.2 < chain < 0.95                     # on the threshold's slope
         assert abs(emu - chain) <= 0.1, (rel_db, chain, emu)
+
+
+def test_a_crowded_traced_link_no_longer_reports_an_early_ghost_first_path():
+    # a recorded link of scenes/default_signal.yaml's route (gnb-se, epoch 267): LOS, a facade
+    # reflection of equal power 30 cm later and their ground bounces (5 dB down), all inside
+    # 1.5 resolution cells and one beamwidth. The joint delay fit used to slide two components
+    # onto each other (a near-coincident antiphase pair fits a spread cluster as a delay
+    # derivative) and stop with one merged component; a secondary beam's merged peak then
+    # became the first path 48 cm before the LOS at every noise draw
+    from isac_sim.radio.signal.estimate import estimate_links
+    from isac_sim.radio.signal.grid import PilotGrid
+    from isac_sim.radio.signal.synth import element_yz, synthesize
+    from isac_sim.scenario import ArrayConfig, SignalConfig
+
+    tau = np.array([7.565781174889707e-07, 7.575857239316974e-07, 7.576802545372630e-07,
+                    7.586864967379370e-07])
+    amp = np.array([2.5579214437784232 + 5.2264470098484647e-06j,
+                    -2.529185361145074 + 6.8494759869776886e-03j,
+                    -1.3857364082155987 - 2.6534688554128435e-02j,
+                    1.371283547322889 + 2.2507162946256116e-02j])
+    k = np.array([[0.7297669676376891, 0.6825156003629292, -0.04015754233170443],
+                  [0.7500643376559013, 0.6602582351208645, -0.0382433305544352],
+                  [0.7298564923097736, 0.6815227364811448, -0.05325655163945603],
+                  [0.7501253914020658, 0.6593008219701414, -0.0513256595027668]])
+    grid = PilotGrid(1024, 400e6, 2)
+    arr, ua = ArrayConfig(rows=8, cols=8, pattern="tr38901"), ArrayConfig()
+    sig = SignalConfig(pilot_comb=2, false_alarm_prob=1e-3)
+    errs = []
+    for seed in range(6):
+        Y = synthesize(amp[None], tau[None], k[None], np.zeros((1, 4, 3)) + [1, 0, 0], grid,
+                       element_yz(8, 8, 0.5), element_yz(1, 1, 0.5),
+                       np.random.default_rng(seed))
+        r = estimate_links(Y, grid, arr, ua, sig, 19.92255983780901, -2e-8)
+        assert r["valid"][0]
+        errs.append((r["tau"][0] - tau[0]) * 299792458.0)
+    errs = np.array(errs)
+    assert np.median(np.abs(errs)) < 0.08            # m; was 0.48 at every draw
+    assert (errs > -0.2).sum() >= 5

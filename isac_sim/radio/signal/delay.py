@@ -124,6 +124,13 @@ def _grid_peak(r: np.ndarray, spacing_hz: float, tau_start: float, oversampling:
     return tau_start + i / (Q * spacing_hz), prof[np.arange(L), i]
 
 
+def _residual_energy(z: np.ndarray, f: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Return ``(L,)`` ``|z - D(tau) a_LS|^2`` of the LS fit of delays ``tau (L, n)`` (NaN:
+    unused) to ``z (L, K)``."""
+    a = ls_amplitudes(z, f, tau)
+    return np.sum(np.abs(z - np.einsum("lkn,ln->lk", _basis(f, tau), a)) ** 2, axis=1)
+
+
 def _wrap(tau, tau_start, period):
     return tau_start + np.mod(tau - tau_start, period)
 
@@ -148,6 +155,7 @@ def joint_refine(z: np.ndarray, f: np.ndarray, tau: np.ndarray, *, iterations: i
     ridge = _RIDGE * f.size
     w = -2j * np.pi * f
     tol = 1e-5 / (np.ptp(f) + 1e-300)
+    sep_min = _MIN_SEP_CELLS / (np.ptp(f) + 1e-300)
     eye = np.eye(n)
 
     def evaluate(t, zl):
@@ -177,6 +185,11 @@ def joint_refine(z: np.ndarray, f: np.ndarray, tau: np.ndarray, *, iterations: i
         trial = tau[live] + step
         Dt, Gt, at, rt, ct = evaluate(trial, z[live])
         acc = ct < cost
+        # no step into a collapse: two components closer than _MIN_SEP_CELLS act as a delay
+        # derivative (huge antiphase amplitudes) that fits any spread cluster better than its
+        # paths do, so the fit would slide there and the extraction stop with one merged
+        # component (three comparable paths within 1.5 cells: a 50 cm early ghost first path)
+        acc &= (_min_separation(trial) >= sep_min) | (_min_separation(tau[live]) < sep_min)
         tau[live[acc]] = trial[acc]
         D, G, a, r = (np.where(acc[:, None, None], Dt, D), np.where(acc[:, None, None], Gt, G),
                       np.where(acc[:, None], at, a), np.where(acc[:, None], rt, r))
@@ -225,7 +238,34 @@ def extract_ml(z: np.ndarray, spacing_hz: float, *, threshold: float, max_paths:
         at = ls_amplitudes(zt, f, tt)
         tt, at = _relax(zt, f, tt, at, cycles, period, tau_start_s)
         snr = K * np.abs(at) ** 2
-        apart = _min_separation(tt) >= _MIN_SEP_CELLS / (K * spacing_hz)
+        cell = 1.0 / (K * spacing_hz)
+        apart = _min_separation(tt) >= _MIN_SEP_CELLS * cell
+        # a new component that the joint fit pulled onto an earlier one (paths closer than a
+        # cell, e.g. three within one and a half) is tried once more as a split of that one:
+        # both started half a cell apart around it. Kept if the pair is apart, each clears
+        # the threshold and the fit's residual drops by at least the threshold (the energy
+        # any one component must explain), else the link stops as before.
+        if slot > 0 and np.any(~apart):
+            bad = np.flatnonzero(~apart)
+            tb, ab = tt[bad].copy(), at[bad].copy()
+            d = np.abs(tb[:, :slot] - tb[:, slot, None])
+            jn = np.nanargmin(np.where(np.isfinite(d), d, np.inf), axis=1)
+            rb = np.arange(bad.size)
+            centre = tb[rb, jn].copy()
+            tb[rb, jn] = centre - 0.25 * cell
+            tb[:, slot] = centre + 0.25 * cell
+            ab = ls_amplitudes(zt[bad], f, tb)
+            tb, ab = _relax(zt[bad], f, tb, ab, cycles, period, tau_start_s)
+            prev = np.where(np.arange(tt.shape[1]) < slot, tau[idx[bad], :slot + 1], np.nan)
+            r_prev = _residual_energy(zt[bad], f, prev)
+            r_new = _residual_energy(zt[bad], f, tb)
+            good = ((_min_separation(tb) >= _MIN_SEP_CELLS * cell)
+                    & np.all((K * np.abs(ab) ** 2 >= threshold) | ~np.isfinite(tb), axis=1)
+                    & (r_prev - r_new >= threshold))
+            g = bad[good]
+            tt[g], at[g] = tb[good], ab[good]
+            snr = K * np.abs(at) ** 2
+            apart[g] = True
         keep = (snr[:, slot] >= threshold) & apart
         # a rejected component is dropped and the earlier fit kept; the link stops there
         ok = idx[keep]
