@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -54,8 +55,8 @@ def _truth(table, model: SignalModel):
     snr = model._path_snr_post(df)
     s_max = np.full((E, B), -np.inf)
     np.maximum.at(s_max, (df["epoch"].to_numpy(), df["bs"].to_numpy()), 10 * np.log10(snr))
-    det = df[snr >= model.threshold]
-    first = det.groupby(["epoch", "bs"], sort=True).head(1)
+    first = df.assign(snr=snr)[snr >= model.threshold].groupby(["epoch", "bs"],
+                                                                sort=True).head(1)
     e, b = first["epoch"].to_numpy(), first["bs"].to_numpy()
     tau = np.full((E, B), np.nan)
     tau[e, b] = first["tau_s"].to_numpy()
@@ -65,8 +66,7 @@ def _truth(table, model: SignalModel):
     phi[e, b, 0] = np.arctan2(k[:, 1], np.abs(k[:, 0]))      # front-side mirrored
     phi[e, b, 1] = np.arctan2(k[:, 1], k[:, 0])              # true (the ideal receiver's)
     s_first = np.full((E, B), np.nan)
-    s_first[e, b] = 10 * np.log10(snr[snr >= model.threshold][first.index.map(
-        {ix: n for n, ix in enumerate(det.index)})]) if len(first) else []
+    s_first[e, b] = 10 * np.log10(first["snr"].to_numpy())
     return s_max, tau, phi, s_first
 
 
@@ -158,7 +158,7 @@ def main() -> None:
                                    else kv[0][0])]
     meta = dict(scenario=SCENARIO, overrides=OVERRIDES, offsets_db=offsets, seed=args.seed,
                 date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                machine=f"{platform.machine()}, {__import__('os').cpu_count()} cores",
+                machine=f"{platform.machine()}, {os.cpu_count()} cores",
                 wall_s=time.perf_counter() - t0, links=int(np.isfinite(
                     table.paths.groupby(["epoch", "bs"]).size()).sum()))
     pooled_q = {k: _quantiles(np.concatenate(v)) for k, v in pooled_err.items()}

@@ -145,7 +145,6 @@ class GeometricModel(MeasurementModel):
         toa = tau + clock[:, None] + rng.standard_normal((E, B)) * np.where(valid, std_draw, 0.0)
         aoa_t, aoa_p = _draw_angles(rng, th_bs, ph_bs, cov_bs_draw)
         aod_t, aod_p = _draw_angles(rng, th_ue, ph_ue, cov_ue_draw)
-        aoa_t, aoa_p = np.where(valid, aoa_t, np.nan), np.where(valid, aoa_p, np.nan)
 
         dist = np.linalg.norm(table.ue_pos_m[:, None, :] - table.bs_pos_m[None, :, :], axis=-1)
 

@@ -133,7 +133,7 @@ class ReceiverResult:
     """The first-path estimates of ``L`` links (each ``(L,)``; NaN where not detected).
 
     ``tau_s`` [s] without clock offsets; ``k_bs`` / ``k_ue`` ``(L, 3)`` the estimated local
-    directions (before the front-side mirror, :func:`mirror_front`); ``snr_true`` the component's true post-processing SNR and
+    directions (before the front-side mirror, which the geometric model applies); ``snr_true`` the component's true post-processing SNR and
     ``snr_meas`` its measured one (linear); ``std_tau_s`` the delay CRLB at the true SNR
     (nuisance paths included where resolved), ``std_tau_meas_s`` the same at the measured SNR;
     ``path`` the traced path (slot) the estimate belongs to (-1: a false alarm);
@@ -155,13 +155,6 @@ class ReceiverResult:
     crowded: np.ndarray
     false_alarm: np.ndarray
     detected: np.ndarray
-
-
-def mirror_front(k: np.ndarray) -> np.ndarray:
-    """Local directions with ``k_x`` made non-negative (a planar array's front-side mirror)."""
-    out = k.copy()
-    out[..., 0] = np.abs(out[..., 0])
-    return out
 
 
 def _visible_beams(arr, oversampling: int) -> int:
@@ -221,11 +214,13 @@ def emulate_links(tau: np.ndarray, alpha: np.ndarray, k_bs: np.ndarray, k_ue: np
         af = af * upa_factor(k_ue[:, None, :, 1] - k_ue[:, :, None, 1],
                              k_ue[:, None, :, 2] - k_ue[:, :, None, 2], ua.rows, ua.cols, d_ue)
     A = a[:, None, :] * af                                                 # (L, p, q)
-    loss = codebook_loss(k_bs[..., 1], k_bs[..., 2], arr.rows, arr.cols, d_bs,
-                         sig.beam_oversampling)
+    # the codebook's scalloping: a UE array's as a fixed loss, the BS's in codebook_power
+    loss_ue = 1.0
     if ua.num_elements > 1:
-        loss = loss * codebook_loss(k_ue[..., 1], k_ue[..., 2], ua.rows, ua.cols, d_ue,
-                                    sig.beam_oversampling)
+        loss_ue = codebook_loss(k_ue[..., 1], k_ue[..., 2], ua.rows, ua.cols, d_ue,
+                                sig.beam_oversampling)
+    loss = codebook_loss(k_bs[..., 1], k_bs[..., 2], arr.rows, arr.cols, d_bs,
+                         sig.beam_oversampling) * loss_ue
     # the sweep ranks delay taps (a 2K-point IFFT) by their energy on the orthogonal DFT
     # beams and keeps the sweep_taps strongest: a path whose tap (with the orthogonal grid's
     # scalloping and the tap grid's straddle loss) falls below the sweep_taps-th largest of
@@ -277,12 +272,7 @@ def emulate_links(tau: np.ndarray, alpha: np.ndarray, k_bs: np.ndarray, k_ue: np
     amp2 = np.where(merged, np.abs(c_hat) ** 2, np.abs(a) ** 2)            # per-pilot SNR
     t_est = np.where(merged, t + t_off, t)
     # 3. detection on the measured power, first = earliest within the dynamic range
-    # the sweep's best codebook beam around the path (BS side; a UE array's scalloping as a
-    # fixed loss), with the noise it shares with the tap statistic
-    loss_ue = 1.0
-    if ua.num_elements > 1:
-        loss_ue = codebook_loss(k_ue[..., 1], k_ue[..., 2], ua.rows, ua.cols, d_ue,
-                                sig.beam_oversampling)
+    # the sweep's best codebook beam around the path, with the noise it shares with the tap
     meas = codebook_power(k_bs[..., 1], k_bs[..., 2], K * amp2 * loss_ue, w, arr.rows,
                           arr.cols, d_bs, sig.beam_oversampling, rng)
     # the sweep's strongest beam (the primary one) is tested against the plain threshold, the
