@@ -263,6 +263,13 @@ class SignalConfig(Strict):
     phase_noise_linewidth_hz: NonNegFloat = 0.0
     """3-dB linewidth of the oscillators' Wiener phase noise [Hz] (0: none); applied in the
     time domain over the OFDM symbol, so it causes common phase error and ICI."""
+    multipath_leakage: Annotated[float, Field(ge=0, le=1)] = 0.015
+    """The receiver's multipath error-budget constant: its reported AoA/AoD stds carry, beyond
+    the CRLB and the floors, ``leakage * 10^(-K/20)`` beam half-widths in spatial frequency
+    (``K`` the measured K-factor [dB]; :func:`isac_sim.radio.link_budget.leakage_angle_cov`),
+    the share of the other paths' signature that stays in the first path's estimate. Fitted
+    on ``scenes/default_signal.yaml`` (docs/radio.md); 0: CRLB and floors only. Also the
+    geometric model's ``realistic`` receiver's."""
     max_memory_mb: Annotated[float, Field(gt=0, le=1e6)] = 1024.0
     """Working-set bound of the synthesis [MiB]: links are processed in chunks that fit, and
     an array whose single link does not fit is an error."""

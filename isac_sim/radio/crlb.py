@@ -122,6 +122,20 @@ def upa_angle_cov(theta: np.ndarray, phi: np.ndarray, rows: int, cols: int,
         j_vv = 8.0 * np.pi ** 2 * snr * s_zz
         var_u = np.where(j_uu > 0, 1.0 / j_uu, np.inf)
         var_v = np.where(j_vv > 0, 1.0 / j_vv, np.inf)
+    return uv_to_angle_cov(theta, phi, var_u, var_v)
+
+
+def uv_to_angle_cov(theta: np.ndarray, phi: np.ndarray, var_u: np.ndarray, var_v: np.ndarray
+                    ) -> np.ndarray:
+    """Return the (theta, phi) covariance ``(*, 2, 2)`` [rad²] of independent spatial-frequency
+    errors with variances ``var_u``, ``var_v`` ``(*)`` (``u = sin(theta) sin(phi)``,
+    ``v = cos(theta)``) at local angles ``theta, phi (*)`` [rad], to first order:
+    ``G^-1 diag(var_u, var_v) G^-T``, ``G = d(u, v) / d(theta, phi)``. An infinite variance
+    (or a singular ``G``: the poles, endfire) gives infinite variances and a zero off-diagonal
+    term, the convention of :func:`angle_std_corr`."""
+    theta = np.asarray(theta, dtype=float)
+    phi = np.asarray(phi, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
         st, ct = np.sin(theta), np.cos(theta)
         sp, cp = np.sin(phi), np.cos(phi)
         # delta theta = -delta v / sin(theta);

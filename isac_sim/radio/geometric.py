@@ -27,8 +27,8 @@ import numpy as np
 from ..geometry import rot_z
 from .clock import ue_clock_offsets
 from .crlb import angle_std_corr, toa_std_s, upa_angle_cov
-from .link_budget import LinkBudget, first_detected_paths, toa_std_with_floors, \
-    with_angle_floor
+from .link_budget import LinkBudget, first_detected_paths, leakage_angle_cov, \
+    toa_std_with_floors, with_angle_floor
 from .measurement_model import MeasurementModel, register_measurement_model
 from .measurements import SPEED_OF_LIGHT, RadioMeasurements
 from .models import unit_vector
@@ -181,14 +181,26 @@ class GeometricModel(MeasurementModel):
             aoa_p = _front_azimuth(aoa_p, radio.base_stations)
             if radio.ue_array.rows * radio.ue_array.cols > 1:
                 aod_p = _front_azimuth(aod_p)
-        s_at, s_ap, c_a = angle_std_corr(cov_bs)
-        s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         feats = multipath_features(rows["epoch"].to_numpy(), rows["bs"].to_numpy(),
                                    rows["tau_s"].to_numpy(), p_hat,
                                    unit_vector(rows["theta_t"].to_numpy(),
                                                rows["phi_t"].to_numpy()),
                                    (E, B), float(self.thresholds.min()) if realistic
                                    else 10 ** (m.detection_snr_db / 10))
+        if realistic and m.signal.multipath_leakage > 0:
+            # the chain's reported stds carry its multipath error budget at the measured
+            # K-factor (link_budget.leakage_angle_cov); the ideal receiver resolves every path
+            lam, kf = m.signal.multipath_leakage, feats["k_factor_db"]
+            for b, bs in enumerate(radio.base_stations):
+                a = bs.array
+                cov_bs[:, b] = cov_bs[:, b] + leakage_angle_cov(
+                    aoa_t[:, b], aoa_p[:, b], a.rows, a.cols, a.spacing_wavelengths, kf[:, b], lam)
+            ua = radio.ue_array
+            if ua.num_elements > 1:
+                cov_ue = cov_ue + leakage_angle_cov(aod_t, aod_p, ua.rows, ua.cols,
+                                                    ua.spacing_wavelengths, kf, lam)
+        s_at, s_ap, c_a = angle_std_corr(cov_bs)
+        s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         los_ref = los_snr_ref_db(radio, lb, mask(aoa_t), mask(aoa_p), mask(aod_t), mask(aod_p))
 
         return RadioMeasurements(

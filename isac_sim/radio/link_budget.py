@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .crlb import uv_to_angle_cov
+
 BOLTZMANN = 1.380649e-23
 """Boltzmann constant k [J/K]."""
 
@@ -51,6 +53,46 @@ def with_angle_floor(cov: np.ndarray, floor_rad: float) -> np.ndarray:
     out[..., 0, 0] += floor_rad ** 2
     out[..., 1, 1] += floor_rad ** 2
     return out
+
+
+def leakage_angle_cov(theta: np.ndarray, phi: np.ndarray, rows: int, cols: int,
+                      spacing_wavelengths: float, k_factor_db: np.ndarray, leakage: float
+                      ) -> np.ndarray:
+    """Return the multipath-leakage term ``(*, 2, 2)`` [rad²] of a first path's reported angle
+    covariance: the error that the other paths of its channel leave in its estimate, beyond
+    the CRLB, as a function of what the receiver measures.
+
+    A first path is separated from the link's other paths by delay (the LS signature over
+    the detected delays) and angle (the plane-wave fit); paths within a resolution cell of
+    it or of each other (a ground bounce, a reflection a fraction of a cell later) are not
+    modelled exactly, and a share of their signature stays in the first path's. Its angle
+    error then scales with the other paths' amplitude relative to the first,
+    ``rho = 10^(-K/20)`` (``K`` the measured Rician K-factor, first path over the rest
+    [dB]), and with the array's resolution: ``std(u) = leakage * rho / (cols * d)``,
+    ``std(v) = leakage * rho / (rows * d)`` in spatial frequency (``1 / (N d)`` is the
+    beam's first-null half-width), capped at one such width (the estimate stays in the swept
+    beam), mapped to (theta, phi) by :func:`isac_sim.radio.crlb.uv_to_angle_cov`.
+
+    ``leakage`` is an error-budget constant of the receiver, like the GNSS multipath sigma
+    models that ARAIM applies: fitted once to the signal chain's errors on the ray-traced
+    links of ``scenes/default_signal.yaml`` and checked on the stress suite's
+    ``signal_level`` scenario (docs/radio.md, "Reported angle stds in multipath"); 0 turns the
+    term off. ``k_factor_db`` NaN (no estimate) or +inf (no other path), or NaN angles, give
+    no term. A
+    single row or column (no resolution along that axis) gives infinite variances there.
+    """
+    k = np.asarray(k_factor_db, dtype=float)
+    rho = np.where(np.isfinite(k), 10.0 ** (-np.where(np.isfinite(k), k, 0.0) / 20.0), 0.0)
+    d = float(spacing_wavelengths)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_u = np.minimum(leakage * rho, 1.0) / (cols * d) if cols > 1 else np.inf
+        s_v = np.minimum(leakage * rho, 1.0) / (rows * d) if rows > 1 else np.inf
+    var_u = np.broadcast_to(np.asarray(s_u, float) ** 2, rho.shape)
+    var_v = np.broadcast_to(np.asarray(s_v, float) ** 2, rho.shape)
+    th, ph = np.asarray(theta, float), np.asarray(phi, float)
+    fin = np.isfinite(th) & np.isfinite(ph)
+    cov = uv_to_angle_cov(np.where(fin, th, np.pi / 2), np.where(fin, ph, 0.0), var_u, var_v)
+    return np.where((fin & (leakage * rho > 0))[..., None, None], cov, 0.0)
 
 
 @dataclass(frozen=True)

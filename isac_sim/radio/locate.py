@@ -338,6 +338,37 @@ def _solve(pb: _Problem, active: np.ndarray, max_iterations: int
     return X, chi2, cov, ok, dof
 
 
+def _linearised_modes(pb: _Problem, x0: np.ndarray, active0: np.ndarray, removed: np.ndarray,
+                      monitored: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the fault modes' subset solutions ``(M, E, k)`` and covariances ``(M, E, k, k)``
+    **linearised at the selected solution** ``x0 (E, k)``: one Gauss-Newton step from ``x0``
+    with the mode's links, ``x0 + N_m^-1 g_m(x0)``, and ``N_m^-1``.
+
+    This is the ARAIM baseline's subset solution (Blanch et al., "Baseline advanced RAIM user
+    algorithm and possible improvements", IEEE T-AES 51(1), 2015: every subset uses the
+    all-in-view geometry matrix). The separation statistic ``x_m - x0`` then has covariance
+    ``P_m - P_0`` exactly, which the separation test assumes. Separately solved subsets do
+    not: a single-link ToA+AoA fix metres off along its range circle (an angle error) is off
+    the circle's tangent by ``d^2 / 2r`` (centimetres at 3 m and 100 m), which the test reads
+    as a multi-sigma separation on the axis the range measures to millimetres. NaN where a
+    mode is not monitored or its normal matrix is singular."""
+    M = removed.shape[0]
+    E, k = x0.shape
+    Xl = np.full((M, E, k), np.nan)
+    Pl = np.full((M, E, k, k), np.nan)
+    for m in range(1, M):
+        idx = np.flatnonzero(monitored[m] & np.all(np.isfinite(x0), axis=1))
+        if idx.size == 0:
+            continue
+        act = active0[idx] & ~removed[m][None]
+        _, N, g = _normal(x0[idx], pb.take(idx), act)
+        inv, ok = psd_inverse(N)
+        step = np.einsum("eij,ej->ei", np.where(ok[:, None, None], inv, 0.0), g)
+        Xl[m, idx] = np.where(ok[:, None], x0[idx] + step, np.nan)
+        Pl[m, idx] = np.where(ok[:, None, None], inv, np.nan)
+    return Xl, Pl
+
+
 def locate(meas: RadioMeasurements, *, use: Sequence[str] = ("toa", "aoa"),
            solve_height: bool = False, known_z: float | np.ndarray | None = None,
            robust: bool = True, gate_chi2: float = 0.99, max_iterations: int = 20,
@@ -444,10 +475,12 @@ def locate(meas: RadioMeasurements, *, use: Sequence[str] = ("toa", "aoa"),
             lpm = np.stack([integrity.mode_log_prior(p, kept, removed[m][None] & kept)
                             for m in range(M)])
             p_ff = np.exp(integrity.mode_log_prior(p, kept, np.zeros_like(kept)))
-            return integrity.protection_levels(X[choice, ar][:, :kp],
-                                               P[choice, ar][:, :kp, :kp], X[..., :kp],
-                                               P[..., :kp, :kp], lpm, mon, p_ff,
-                                               integrity_risk, p_fa, vertical=solve_height)
+            x_sel = X[choice, ar]
+            Xl, Pl = _linearised_modes(pb, x_sel, active0, removed, mon)
+            return integrity.protection_levels(x_sel[:, :kp], P[choice, ar][:, :kp, :kp],
+                                               Xl[..., :kp], Pl[..., :kp, :kp], lpm, mon,
+                                               p_ff, integrity_risk, p_fa,
+                                               vertical=solve_height)
 
         res = levels(choice)
         # exclusion after a separation alarm (ARAIM FDE, one round): the mode that failed its

@@ -146,6 +146,21 @@ def test_upa_angle_cov_singular_geometries_are_inf_not_errors():
     assert np.all(np.isinf(crlb.upa_angle_cov(1.5, 0.3, 1, 1, 0.5, 5.0).diagonal()))
 
 
+@pytest.mark.parametrize("theta, phi", [(1.2, 0.4), (1.9, -0.7), (np.pi / 2, 0.0)])
+def test_uv_to_angle_cov_matches_monte_carlo_of_the_exact_map(theta, phi):
+    """Small spatial-frequency errors pushed through the exact inverse map
+    (theta = arccos v, phi = arcsin(u / sin theta)) give the first-order covariance."""
+    rng = np.random.default_rng(3)
+    su, sv, n = 1e-4, 2e-4, 200_000
+    u = np.sin(theta) * np.sin(phi) + su * rng.standard_normal(n)
+    v = np.cos(theta) + sv * rng.standard_normal(n)
+    th = np.arccos(v)
+    ph = np.arcsin(u / np.sin(th))
+    emp = np.cov(np.stack([th - theta, ph - phi]))
+    cov = crlb.uv_to_angle_cov(theta, phi, su ** 2, sv ** 2)
+    np.testing.assert_allclose(cov, emp, rtol=0.02, atol=5e-3 * np.max(np.abs(emp)))
+
+
 def test_upa_angle_cov_broadcasts():
     th = np.linspace(1.2, 2.0, 5)[:, None]
     ph = np.linspace(-1, 1, 3)[None, :]

@@ -119,6 +119,28 @@ def test_vertical_protection_level_covers_when_the_height_is_solved():
     assert mi.sum() <= binom.isf(1e-3, n, risk)
 
 
+def test_separation_test_false_alarm_rate_is_nominal_when_subsets_are_far_off():
+    """Two fault-free LOS links with 3 cm ranges and 10 mrad angles at ~150 m: each
+    single-link subset fix is metres off along its range circle, i.e. centimetres off the
+    circle's tangent, while the all-in-view fix knows that axis to millimetres. The
+    separation test must alarm at its nominal rate (it is built on the linearised subset
+    solutions, whose separations have covariance P_m - P_0), not on most epochs."""
+    n, p_fa = 2000, 1e-3
+    # one link ranges along east, the other along north: the fix knows both axes to cm
+    bs = np.array([[0.0, 150.0, 25.0], [150.0, 0.0, 25.0]])
+    rot = np.stack([sionna_rotation(a, 0.1, 0.0) for a in (0.0, np.pi / 2)])
+    rng = np.random.default_rng(5)
+    ue = np.column_stack([rng.uniform(145.0, 155.0, (n, 2)), np.full(n, Z_UE)])
+    meas = synth(ue, bs, rot, std_toa_s=1e-10, std_theta=0.01, std_phi=0.01, rng=rng)
+    fix = locate(meas, known_z=Z_UE, fault_prob=np.full((n, 2), 1e-3), integrity_risk=1e-2,
+                 false_alarm_probability=p_fa)
+    # chi-square and separation tests each false-alarm at most p_fa (union bound: 2 p_fa)
+    assert fix.alarm.sum() + (fix.rejected.any(1)).sum() <= binom.isf(1e-3, n, 2 * p_fa)
+    assert fix.valid.mean() >= 0.99
+    mi = fix.valid & (herr(fix, ue) > fix.hpl_m)
+    assert mi.sum() <= binom.isf(1e-3, n, 1e-2)
+
+
 # --------------------------------------------------------------------------- no fix
 def test_single_nlos_link_gives_no_integrity_assured_fix():
     bs, rot = ring(4)

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from isac_sim.radio.link_budget import BOLTZMANN, LinkBudget, first_detected_paths, \
-    noise_power_dbm, toa_std_with_floors, with_angle_floor
+    leakage_angle_cov, noise_power_dbm, toa_std_with_floors, with_angle_floor
 from isac_sim.scenario import ArrayConfig, BaseStation, RadioConfig
 
 
@@ -78,3 +78,28 @@ def test_first_detected_path_is_the_earliest_above_threshold():
         [False, False], [True, False], [False, False], [False, False]]
     vec = first.grid(np.ones((len(first.epoch), 3)))
     assert vec.shape == (4, 2, 3) and np.isnan(vec[3]).all()
+
+
+def test_leakage_angle_cov_closed_form_at_broadside():
+    """At broadside (theta = 90 deg, phi = 0) u = sin(phi) and v = cos(theta) move one angle
+    each with unit slope, so the stds are the spatial-frequency ones: leakage * rho / (N d)."""
+    k_db = np.array([6.0, 0.0, -10.0])
+    cov = leakage_angle_cov(np.full(3, np.pi / 2), np.zeros(3), 8, 4, 0.5, k_db, 0.01)
+    rho = 10 ** (-k_db / 20)
+    np.testing.assert_allclose(np.sqrt(cov[:, 1, 1]), 0.01 * rho / (4 * 0.5), rtol=1e-12)
+    np.testing.assert_allclose(np.sqrt(cov[:, 0, 0]), 0.01 * rho / (8 * 0.5), rtol=1e-12)
+    np.testing.assert_allclose(cov[:, 0, 1], 0.0, atol=1e-20)
+
+
+def test_leakage_angle_cov_edge_cases():
+    th, ph = np.full(4, 1.3), np.full(4, 0.2)
+    k_db = np.array([np.inf, np.nan, -80.0, 0.0])      # no other path, no estimate, huge rest
+    cov = leakage_angle_cov(th, ph, 8, 8, 0.5, k_db, 0.01)
+    assert np.all(cov[:2] == 0.0)                       # nothing to leak / nothing measured
+    # capped at one beam half-width in spatial frequency (the estimate stays in its beam)
+    cap = leakage_angle_cov(th[:1], ph[:1], 8, 8, 0.5, np.array([20 * np.log10(0.01)]), 0.01)
+    np.testing.assert_allclose(cov[2], cap[0], rtol=1e-12)
+    assert np.all(leakage_angle_cov(th, ph, 8, 8, 0.5, k_db, 0.0) == 0.0)   # switched off
+    nan_angles = leakage_angle_cov(np.array([np.nan]), np.array([0.1]), 8, 8, 0.5,
+                                   np.array([0.0]), 0.01)
+    assert np.all(nan_angles == 0.0)

@@ -480,39 +480,70 @@ def test_the_geometric_realistic_receiver_detects_as_the_signal_chain_does():
         assert abs(emu - chain) <= 0.1, (rel_db, chain, emu)
 
 
-def test_a_crowded_traced_link_no_longer_reports_an_early_ghost_first_path():
-    # a recorded link of scenes/default_signal.yaml's route (gnb-se, epoch 267): LOS, a facade
-    # reflection of equal power 30 cm later and their ground bounces (5 dB down), all inside
-    # 1.5 resolution cells and one beamwidth. The joint delay fit used to slide two components
-    # onto each other (a near-coincident antiphase pair fits a spread cluster as a delay
-    # derivative) and stop with one merged component; a secondary beam's merged peak then
-    # became the first path 48 cm before the LOS at every noise draw
+# a recorded link of scenes/default_signal.yaml's route (gnb-se, epoch 267): LOS, a facade
+# reflection of equal power 30 cm later and their ground bounces (5 dB down), all inside 1.5
+# resolution cells and one beamwidth; (delays [s], gains, local directions at the BS)
+CROWDED_TAU = np.array([7.565781174889707e-07, 7.575857239316974e-07, 7.576802545372630e-07,
+                        7.586864967379370e-07])
+CROWDED_AMP = np.array([2.5579214437784232 + 5.2264470098484647e-06j,
+                        -2.529185361145074 + 6.8494759869776886e-03j,
+                        -1.3857364082155987 - 2.6534688554128435e-02j,
+                        1.371283547322889 + 2.2507162946256116e-02j])
+CROWDED_K = np.array([[0.7297669676376891, 0.6825156003629292, -0.04015754233170443],
+                      [0.7500643376559013, 0.6602582351208645, -0.0382433305544352],
+                      [0.7298564923097736, 0.6815227364811448, -0.05325655163945603],
+                      [0.7501253914020658, 0.6593008219701414, -0.0513256595027668]])
+CROWDED_SIG = SignalConfig(pilot_comb=2, false_alarm_prob=1e-3)
+
+
+def _estimate_crowded(seed: int) -> dict:
+    """The chain's estimate of the recorded crowded link at one noise draw (8 x 8 BS array,
+    one UE antenna, 1024 subcarriers over 400 MHz, comb 2)."""
     from isac_sim.radio.signal.estimate import estimate_links
     from isac_sim.radio.signal.grid import PilotGrid
     from isac_sim.radio.signal.synth import element_yz, synthesize
-    from isac_sim.scenario import ArrayConfig, SignalConfig
 
-    tau = np.array([7.565781174889707e-07, 7.575857239316974e-07, 7.576802545372630e-07,
-                    7.586864967379370e-07])
-    amp = np.array([2.5579214437784232 + 5.2264470098484647e-06j,
-                    -2.529185361145074 + 6.8494759869776886e-03j,
-                    -1.3857364082155987 - 2.6534688554128435e-02j,
-                    1.371283547322889 + 2.2507162946256116e-02j])
-    k = np.array([[0.7297669676376891, 0.6825156003629292, -0.04015754233170443],
-                  [0.7500643376559013, 0.6602582351208645, -0.0382433305544352],
-                  [0.7298564923097736, 0.6815227364811448, -0.05325655163945603],
-                  [0.7501253914020658, 0.6593008219701414, -0.0513256595027668]])
     grid = PilotGrid(1024, 400e6, 2)
-    arr, ua = ArrayConfig(rows=8, cols=8, pattern="tr38901"), ArrayConfig()
-    sig = SignalConfig(pilot_comb=2, false_alarm_prob=1e-3)
+    arr = ArrayConfig(rows=8, cols=8, pattern="tr38901")
+    Y = synthesize(CROWDED_AMP[None], CROWDED_TAU[None], CROWDED_K[None],
+                   np.zeros((1, 4, 3)) + [1, 0, 0], grid, element_yz(8, 8, 0.5),
+                   element_yz(1, 1, 0.5), np.random.default_rng(seed))
+    return estimate_links(Y, grid, arr, ArrayConfig(), CROWDED_SIG, 19.92255983780901, -2e-8)
+
+
+def test_a_crowded_traced_link_no_longer_reports_an_early_ghost_first_path():
+    # the recorded link (CROWDED_*): the joint delay fit used to slide two components onto
+    # each other (a near-coincident antiphase pair fits a spread cluster as a delay
+    # derivative) and stop with one merged component; a secondary beam's merged peak then
+    # became the first path 48 cm before the LOS at every noise draw
     errs = []
     for seed in range(6):
-        Y = synthesize(amp[None], tau[None], k[None], np.zeros((1, 4, 3)) + [1, 0, 0], grid,
-                       element_yz(8, 8, 0.5), element_yz(1, 1, 0.5),
-                       np.random.default_rng(seed))
-        r = estimate_links(Y, grid, arr, ua, sig, 19.92255983780901, -2e-8)
+        r = _estimate_crowded(seed)
         assert r["valid"][0]
-        errs.append((r["tau"][0] - tau[0]) * 299792458.0)
+        errs.append((r["tau"][0] - CROWDED_TAU[0]) * 299792458.0)
     errs = np.array(errs)
     assert np.median(np.abs(errs)) < 0.08            # m; was 0.48 at every draw
     assert (errs > -0.2).sum() >= 5
+
+
+def test_reported_angle_stds_cover_a_crowded_traced_link_with_the_multipath_budget():
+    # the recorded link (CROWDED_*): the chain's AoA errors reach 10-46 mrad, 14x the angle
+    # CRLB at its SNR; the multipath error budget at the measured K-factor covers them (the
+    # default leakage, fitted on scenes/default_signal.yaml: docs/radio_signal.md)
+    from isac_sim.radio.crlb import angle_std_corr, upa_angle_cov
+    from isac_sim.radio.link_budget import leakage_angle_cov
+
+    truth = np.array([np.arccos(CROWDED_K[0, 2]), np.arctan2(CROWDED_K[0, 1], CROWDED_K[0, 0])])
+    z_crlb, z_budget = [], []
+    for seed in range(8):
+        r = _estimate_crowded(seed)
+        err = np.array([r["theta_bs"][0], r["phi_bs"][0]]) - truth
+        c0 = upa_angle_cov(r["theta_bs"], r["phi_bs"], 8, 8, 0.5,
+                           np.minimum(r["snr_elem_bs"], r["snr_post"] / 64))
+        c1 = c0 + leakage_angle_cov(r["theta_bs"], r["phi_bs"], 8, 8, 0.5, r["k_factor_db"],
+                                    CROWDED_SIG.multipath_leakage)
+        for c, out in ((c0, z_crlb), (c1, z_budget)):
+            s_t, s_p, _ = angle_std_corr(c)
+            out.append(np.abs(err / np.array([s_t[0], s_p[0]])))
+    assert np.max(z_crlb) > 5.0                      # the bound alone does not cover them
+    assert np.max(z_budget) < 3.0
