@@ -22,6 +22,7 @@ from .camera.names import TEXTURE_NAMES
 from .geometry import InputError
 from .radio.numerology import nr_carrier
 from .radio.signal.grid import check_signal_config
+from .radio.signal.prs import check_prs
 
 PosFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
@@ -210,6 +211,23 @@ class BaseStation(Strict):
     array: ArrayConfig = ArrayConfig(rows=8, cols=8, pattern="tr38901")
 
 
+class PrsConfig(Strict):
+    """An NR DL-PRS resource (TS 38.211 §7.4.1.7; ``isac_sim/radio/signal/prs.py``): ``symbols``
+    consecutive OFDM symbols, each with PRS on every ``comb_size``-th subcarrier from
+    ``(re_offset + k'(l)) mod comb_size``, ``k'`` the staggering of Table 7.4.1.7.3-1. The
+    receiver de-staggers the symbols into one full-band estimate (unambiguous delay range
+    ``N / B``); the resource carries the energy of ``symbols`` full-grid symbols."""
+
+    comb_size: Literal[2, 4, 6, 12]
+    symbols: Literal[2, 4, 6, 12]
+    re_offset: Annotated[int, Field(ge=0, le=11)] = 0
+
+    @model_validator(mode="after")
+    def _table(self):
+        check_prs(self.comb_size, self.symbols, self.re_offset)
+        return self
+
+
 class SignalConfig(Strict):
     """Settings of the signal-level measurement model (``measurement.model: signal``).
 
@@ -222,6 +240,12 @@ class SignalConfig(Strict):
     """Every ``pilot_comb``-th subcarrier carries a pilot (PRS-like comb). Pilots are power
     boosted, so one symbol carries the energy of a full grid; the unambiguous delay range is
     ``num_subcarriers / (pilot_comb * bandwidth_hz)``."""
+    prs: PrsConfig | None = None
+    """An NR DL-PRS resource instead of the one-symbol ``pilot_comb`` grid (which must then be
+    1): comb size, symbols and RE offset as TS 38.211 defines them, e.g.
+    ``{comb_size: 4, symbols: 12}``. Both measurement models count its energy
+    (``symbols`` times a full-grid symbol's); the signal model synthesises each symbol's comb
+    and de-staggers them."""
     beam_oversampling: Annotated[int, Field(ge=1, le=8)] = 2
     """DFT codebook oversampling per array dimension: ``O*rows x O*cols`` beams."""
     sweep_taps: Annotated[int, Field(ge=1, le=64)] = 4
@@ -273,6 +297,18 @@ class SignalConfig(Strict):
     max_memory_mb: Annotated[float, Field(gt=0, le=1e6)] = 1024.0
     """Working-set bound of the synthesis [MiB]: links are processed in chunks that fit, and
     an array whose single link does not fit is an error."""
+
+    @model_validator(mode="after")
+    def _prs_or_comb(self):
+        _check_prs_comb(self)
+        return self
+
+
+def _check_prs_comb(sig: "SignalConfig") -> None:
+    if sig.prs is not None and sig.pilot_comb != 1:
+        raise ValueError(f"measurement.signal.pilot_comb: {sig.pilot_comb} together with "
+                         "measurement.signal.prs (fix: drop pilot_comb, the PRS resource sets "
+                         "its own comb)")
 
 
 class GeometricConfig(Strict):

@@ -101,7 +101,8 @@ class LinkBudget:
 
     ``tx_power_dbm`` UE transmit power [dBm]; ``noise_dbm`` thermal noise over the band [dBm];
     ``num_subcarriers`` ``N`` of one OFDM symbol; ``ue_elements`` ``M_ue``; ``bs_elements``
-    ``(B,)`` ``M_bs`` per base station.
+    ``(B,)`` ``M_bs`` per base station; ``symbols`` the OFDM symbols whose energy one
+    measurement combines (a DL-PRS resource's ``L_PRS``; 1 for one symbol).
     """
 
     tx_power_dbm: float
@@ -109,6 +110,7 @@ class LinkBudget:
     num_subcarriers: int
     ue_elements: int
     bs_elements: np.ndarray
+    symbols: int = 1
 
     @classmethod
     def from_radio(cls, radio) -> "LinkBudget":
@@ -118,7 +120,10 @@ class LinkBudget:
                                              radio.temperature_k),
                    num_subcarriers=radio.num_subcarriers,
                    ue_elements=radio.ue_array.num_elements,
-                   bs_elements=np.array([bs.array.num_elements for bs in radio.base_stations]))
+                   bs_elements=np.array([bs.array.num_elements for bs in radio.base_stations]),
+                   # a DL-PRS resource (measurement.signal.prs) combines its symbols' energy
+                   symbols=(1 if radio.measurement.signal.prs is None
+                            else int(radio.measurement.signal.prs.symbols)))
 
     def element_snr_db(self, power_db: np.ndarray) -> np.ndarray:
         """Per-sample SNR at one element pair ``P_tx + |a|² - N0`` [dB] of paths of power
@@ -126,16 +131,20 @@ class LinkBudget:
         return self.tx_power_dbm + power_db - self.noise_dbm
 
     def post_snr_db(self, element_snr_db: np.ndarray, bs: np.ndarray) -> np.ndarray:
-        """Post-processing SNR ``SNR · N · M_ue · M_bs`` [dB] of paths with per-element SNR
-        ``element_snr_db`` [dB] seen by base stations ``bs`` (int indices, same shape)."""
-        return element_snr_db + 10 * np.log10(self.num_subcarriers * self.ue_elements
-                                              * self.bs_elements[bs])
+        """Post-processing SNR ``SNR · N · L · M_ue · M_bs`` [dB] of paths with per-element
+        SNR ``element_snr_db`` [dB] seen by base stations ``bs`` (int indices, same shape);
+        ``L`` = ``symbols``."""
+        return element_snr_db + 10 * np.log10(self.num_subcarriers * self.symbols
+                                              * self.ue_elements * self.bs_elements[bs])
 
-    def amplitude_scale(self, power_boost: float = 1.0) -> float:
-        """Return ``sqrt(P_tx / N0 · boost)``: the factor that turns a path gain ``a`` into its
-        per-sample, per-element amplitude in units of the noise std (a pilot comb that leaves
-        subcarriers empty concentrates the power on the pilots by ``power_boost``)."""
-        return np.sqrt(10 ** ((self.tx_power_dbm - self.noise_dbm) / 10) * power_boost)
+    def amplitude_scale(self, power_boost: float = 1.0, symbols: int | None = None) -> float:
+        """Return ``sqrt(P_tx / N0 · boost · L)``: the factor that turns a path gain ``a`` into
+        its per-sample, per-element amplitude in units of the noise std (a pilot comb that
+        leaves subcarriers empty concentrates the power on the pilots by ``power_boost``; the
+        de-staggered estimate of ``L`` symbols, ``L`` = ``symbols``, default the budget's,
+        has their energy per subcarrier; ``symbols=1`` gives one symbol's)."""
+        n_sym = self.symbols if symbols is None else symbols
+        return np.sqrt(10 ** ((self.tx_power_dbm - self.noise_dbm) / 10) * power_boost * n_sym)
 
     def path_snr_post(self, gain_sq: np.ndarray, bs: np.ndarray, scale: float,
                       num_pilots: int) -> np.ndarray:

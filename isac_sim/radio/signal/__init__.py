@@ -7,6 +7,7 @@ Modules:
 
 - :mod:`.grid`     the pilot grid (subcarrier frequencies, comb, unambiguous delay) and the
   up-front checks of a configuration (resolvable delays, memory);
+- :mod:`.prs`      the NR DL-PRS resource-element pattern (TS 38.211) and its de-staggering;
 - :mod:`.synth`    the frequency response per antenna from the traced paths, AWGN, impairments;
 - :mod:`.beams`    UPA steering vectors, the DFT codebook sweep and 2-D ML angle refinement;
 - :mod:`.delay`    multipath delay extraction (ML/RELAX or ESPRIT) and first-path detection;

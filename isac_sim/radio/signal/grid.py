@@ -26,6 +26,8 @@ class PilotGrid:
     num_subcarriers: int
     bandwidth_hz: float
     comb: int
+    offset: int = 0
+    """First pilot subcarrier (a DL-PRS symbol's ``(k_offset + k') mod comb``)."""
 
     @property
     def spacing_hz(self) -> float:
@@ -35,7 +37,7 @@ class PilotGrid:
     @property
     def index(self) -> np.ndarray:
         """``(K,)`` subcarrier indices carrying pilots."""
-        return np.arange(0, self.num_subcarriers, self.comb)
+        return np.arange(self.offset, self.num_subcarriers, self.comb)
 
     @property
     def num_pilots(self) -> int:
@@ -62,9 +64,12 @@ class PilotGrid:
 
 
 def pilot_grid(radio) -> PilotGrid:
-    """Return the :class:`PilotGrid` of a radio config."""
-    return PilotGrid(int(radio.num_subcarriers), float(radio.bandwidth_hz),
-                     int(radio.measurement.signal.pilot_comb))
+    """Return the :class:`PilotGrid` the estimator works on: the one-symbol ``pilot_comb``
+    grid, or with a DL-PRS resource (``measurement.signal.prs``) the full comb-1 grid its
+    de-staggered symbols give (:mod:`.prs`)."""
+    sig = radio.measurement.signal
+    comb = 1 if sig.prs is not None else int(sig.pilot_comb)
+    return PilotGrid(int(radio.num_subcarriers), float(radio.bandwidth_hz), comb)
 
 
 def link_bytes(m_bs: int, m_ue: int, sig, grid: PilotGrid) -> float:

@@ -36,8 +36,9 @@ from ..measurements import SPEED_OF_LIGHT, RadioMeasurements
 from ..nlos import los_snr_ref_db
 from ..models import unit_vector
 from .estimate import estimate_links
-from .grid import detection_threshold, detection_thresholds, link_bytes, pilot_grid
-from .synth import element_yz, synthesize
+from .grid import PilotGrid, detection_threshold, detection_thresholds, link_bytes, pilot_grid
+from .prs import destagger, symbol_offsets
+from .synth import element_yz, synthesize, wiener_phase
 
 __all__ = ["SignalModel", "SignalModelWarning", "detection_threshold", "estimate_links",
            "first_path_crlb", "measure_signal"]
@@ -121,6 +122,15 @@ class SignalModel(MeasurementModel):
         self.thresholds = detection_thresholds(radio, self.grid)      # (B,) per array
         self.threshold = float(self.thresholds.max())
         self.scale = self.budget.amplitude_scale(self.grid.power_boost)
+        prs = radio.measurement.signal.prs
+        # a DL-PRS resource: each symbol's comb (boosted by the comb size, one symbol's
+        # energy), de-staggered into self.grid (prs.py)
+        self.prs_grids = ([PilotGrid(self.grid.num_subcarriers, self.grid.bandwidth_hz,
+                                     prs.comb_size, int(o))
+                           for o in symbol_offsets(prs.comb_size, prs.symbols, prs.re_offset)]
+                          if prs is not None else None)
+        self.symbol_scale = (self.budget.amplitude_scale(prs.comb_size, symbols=1)
+                             if prs is not None else self.scale)
         ua = radio.ue_array
         self.ue_yz = element_yz(ua.rows, ua.cols, ua.spacing_wavelengths)
 
@@ -363,9 +373,8 @@ class SignalModel(MeasurementModel):
         size = max(1, int(sig.max_memory_mb * 2 ** 20 // per_link))
         parts = []
         for idx in _chunks(len(links), size):
-            Y = synthesize(amp[idx], tau[idx], k_bs[idx], k_ue[idx], grid, bs_yz, self.ue_yz,
-                           rng, elem_phase_rad=imp.elem_phase_rad[b],
-                           phase_noise_linewidth_hz=sig.phase_noise_linewidth_hz)
+            Y = self._synthesize(amp[idx], tau[idx], k_bs[idx], k_ue[idx], bs_yz, rng,
+                                 imp.elem_phase_rad[b])
             res = estimate_links(Y, grid, arr, ua, sig, self.thresholds[b], tau_start)
             e = links[idx]
             ok = res["valid"]
@@ -395,6 +404,31 @@ class SignalModel(MeasurementModel):
                 los=ok & los_p[idx][r, j] & (err[r, j] < 0.5 / grid.bandwidth_hz)))
         return BaseStationResult(**{k: np.concatenate([p[k] for p in parts])
                                     for k in parts[0]})
+
+
+    def _synthesize(self, amp, tau, k_bs, k_ue, bs_yz, rng, elem_phase) -> np.ndarray:
+        """Return the responses ``(L, K, M, Mu)`` on ``self.grid`` of links with amplitudes
+        ``amp`` (in ``self.scale`` units): one symbol's comb, or a DL-PRS resource's symbols
+        synthesised one by one (each with its own noise; phase noise one continuous Wiener
+        process over the resource, cyclic prefixes left out) and de-staggered."""
+        lw = self.radio.measurement.signal.phase_noise_linewidth_hz
+        if self.prs_grids is None:
+            return synthesize(amp, tau, k_bs, k_ue, self.grid, bs_yz, self.ue_yz, rng,
+                              elem_phase_rad=elem_phase, phase_noise_linewidth_hz=lw)
+        N = self.grid.num_subcarriers
+        n_sym = len(self.prs_grids)
+        phase = (wiener_phase(rng, (amp.shape[0],), n_sym * N, 2 * lw, self.grid.bandwidth_hz)
+                 if lw > 0 else None)
+        a_sym = amp * (self.symbol_scale / self.scale)
+
+        def symbols():
+            for l, g in enumerate(self.prs_grids):
+                y = synthesize(a_sym, tau, k_bs, k_ue, g, bs_yz, self.ue_yz, rng,
+                               elem_phase_rad=elem_phase, phase_noise_linewidth_hz=lw,
+                               phase_rad=None if phase is None else phase[:, l * N:(l + 1) * N])
+                yield y, g.index
+
+        return destagger(symbols(), N)
 
 
 def _link_grids(results: dict[int, BaseStationResult], E: int, B: int) -> dict[str, np.ndarray]:

@@ -59,7 +59,8 @@ def wiener_phase(rng: np.random.Generator, shape: tuple[int, ...], n: int,
 def synthesize(amp: np.ndarray, tau_s: np.ndarray, k_bs: np.ndarray, k_ue: np.ndarray,
                grid: PilotGrid, bs_yz: np.ndarray, ue_yz: np.ndarray,
                rng: np.random.Generator | None, *, elem_phase_rad: np.ndarray | None = None,
-               phase_noise_linewidth_hz: float = 0.0) -> np.ndarray:
+               phase_noise_linewidth_hz: float = 0.0,
+               phase_rad: np.ndarray | None = None) -> np.ndarray:
     """Return the pilot response ``Y (L, K, M, Mu)`` complex64 of ``L`` links.
 
     ``amp (L, P)`` complex path amplitudes [sqrt of per-sample SNR] (0 for padding paths),
@@ -67,6 +68,9 @@ def synthesize(amp: np.ndarray, tau_s: np.ndarray, k_bs: np.ndarray, k_ue: np.nd
     local unit directions at the BS / UE arrays, ``bs_yz (M, 2)``, ``ue_yz (Mu, 2)`` element
     positions [wavelengths]. ``rng=None``: no noise (for tests and bounds).
     ``elem_phase_rad (M,)``: calibration phase errors of the BS elements.
+    ``phase_rad (L, N)``: the oscillators' phase over this symbol's ``N`` time samples [rad]
+    when phase noise is on (drawn here as a Wiener process when None; a multi-symbol resource
+    passes each symbol its slice of one continuous process).
     """
     L, P = amp.shape
     f = grid.freqs_hz
@@ -84,7 +88,7 @@ def synthesize(amp: np.ndarray, tau_s: np.ndarray, k_bs: np.ndarray, k_ue: np.nd
     # einsum, not matmul: numpy's batched complex matmul is many times slower at these shapes
     Y = np.einsum("lkp,lpm->lkm", d.astype(np.complex64), sp.astype(np.complex64))
     if phase_noise_linewidth_hz > 0:
-        Y = _apply_phase_noise(Y, grid, rng, phase_noise_linewidth_hz)
+        Y = _apply_phase_noise(Y, grid, rng, phase_noise_linewidth_hz, phase_rad)
     if rng is not None:
         noise = rng.standard_normal((2,) + Y.shape, dtype=np.float32) * np.float32(np.sqrt(0.5))
         Y += noise[0] + 1j * noise[1]
@@ -98,7 +102,8 @@ def pilot_symbols(n: int) -> np.ndarray:
     return np.exp(1j * (np.pi / 4 + np.pi / 2 * q))
 
 
-def _apply_phase_noise(Y_full: np.ndarray, grid: PilotGrid, rng, linewidth_hz: float):
+def _apply_phase_noise(Y_full: np.ndarray, grid: PilotGrid, rng, linewidth_hz: float,
+                       phase_rad: np.ndarray | None = None):
     """Return the pilot channel estimates ``(L, K, M Mu)`` after Wiener phase noise (one
     oscillator per link: BS and UE noises add) multiplies the time-domain symbol.
 
@@ -109,9 +114,12 @@ def _apply_phase_noise(Y_full: np.ndarray, grid: PilotGrid, rng, linewidth_hz: f
     L, N, _ = Y_full.shape
     X = np.zeros_like(Y_full)
     X[:, grid.index, :] = Y_full[:, grid.index, :] * pilot_symbols(grid.num_pilots)[:, None]
-    if rng is None:
-        rng = np.random.default_rng(0)
-    phi = wiener_phase(rng, (L,), N, 2 * linewidth_hz, grid.bandwidth_hz)
+    if phase_rad is not None:
+        phi = phase_rad
+    else:
+        if rng is None:
+            rng = np.random.default_rng(0)
+        phi = wiener_phase(rng, (L,), N, 2 * linewidth_hz, grid.bandwidth_hz)
     # baseband subcarrier n sits at FFT bin (n - N//2) mod N
     x = sfft.ifft(np.roll(X, -(N // 2), axis=1), axis=1)
     x *= np.exp(1j * phi)[:, :, None].astype(np.complex64)
