@@ -137,6 +137,19 @@ class GeometricModel(MeasurementModel):
             std_draw, cov_bs_draw, cov_ue_draw = bounds(fp["snr_true_db"])
             std_draw = toa_std_with_floors(fp["noise_std_s"], m.min_std_toa_s)
             std_toa = toa_std_with_floors(fp["std_tau_meas_s"], m.min_std_toa_s)
+            # a crowded link's AoA comes from its LS spatial signature, whose per-element SNR
+            # is lower where another component shares the delay cell: the chain's bound input
+            se = fp["snr_elem_bs"]
+            for b, bs in enumerate(radio.base_stations):
+                c = np.isfinite(se[:, b])
+                if not c.any():
+                    continue
+                a = bs.array
+                for cov, snr_db_ in ((cov_bs, snr_db), (cov_bs_draw, fp["snr_true_db"])):
+                    snr_e = np.minimum(se[c, b], 10 ** (snr_db_[c, b] / 10) / m_bs[b])
+                    cov[c, b] = with_angle_floor(upa_angle_cov(
+                        th_bs[c, b], ph_bs[c, b], a.rows, a.cols, a.spacing_wavelengths, snr_e),
+                        m.min_std_angle_rad)
         else:
             std_draw, cov_bs_draw, cov_ue_draw = std_toa, cov_bs, cov_ue
 
@@ -228,7 +241,8 @@ class GeometricModel(MeasurementModel):
         grids: ``valid``, ``tau`` [s] (its deterministic part), ``k_bs`` / ``k_ue``
         ``(E, B, 3)`` estimated directions in the world frame, ``snr_db`` measured,
         ``snr_true_db``, ``noise_std_s`` (the delay noise still to draw) and ``std_tau_meas_s``
-        (the reported bound) [s], ``los`` (scoring: the locked
+        (the reported bound) [s], ``snr_elem_bs`` (a crowded link's per-element signature SNR, NaN
+        elsewhere), ``los`` (scoring: the locked
         path is the LOS and the estimate within half a resolution cell of it),
         ``locked_tau_s`` that path's delay, ``detected_rows``."""
         radio = self.radio
@@ -258,7 +272,7 @@ class GeometricModel(MeasurementModel):
                         snr_true_db=10 * np.log10(np.maximum(r["snr_true"], 1e-30)),
                         noise_std_s=r["noise_std_s"], std_tau_meas_s=r["std_tau_meas_s"],
                         los=los & r["valid"], locked_tau_s=locked,
-                        detected_rows=r["detected_rows"])
+                        detected_rows=r["detected_rows"], snr_elem_bs=r["snr_elem_bs"])
 
 
 def _front_azimuth(phi: np.ndarray, base_stations=None) -> np.ndarray:

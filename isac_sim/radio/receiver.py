@@ -59,7 +59,8 @@ import numpy as np
 from .crlb import pilot_delay_std_s
 from .models import unit_vector
 from .signal.beams import beam_grid, extract_angles, refine_uv, uv_to_angles
-from .signal.delay import cfar_threshold, centred_freqs, extract_ml, first_delay_std_s
+from .signal.delay import cfar_threshold, centred_freqs, extract_ml, first_delay_std_s, \
+    residual_power
 from .signal.grid import PilotGrid
 from .signal.synth import element_yz, steering
 
@@ -138,7 +139,11 @@ class ReceiverResult:
     (nuisance paths included where resolved), ``std_tau_meas_s`` the same at the measured SNR;
     ``path`` the traced path (slot) the estimate belongs to (-1: a false alarm);
     ``merged`` whether another path shares the component; ``false_alarm``; ``detected``
-    ``(L, P)`` the components detected in the search (the multipath a receiver sees).
+    ``(L, P)`` the components detected in the search (the multipath a receiver sees);
+    ``snr_elem_bs`` the per-element SNR of a crowded link's first component in its LS
+    spatial signature over the extracted delays, ``|g|^2 / (M_bs nv)`` (the chain's AoA-bound
+    input: lower than the post-processing SNR over ``M_bs`` where another component shares
+    the delay cell; NaN on other links).
     """
 
     valid: np.ndarray
@@ -155,6 +160,7 @@ class ReceiverResult:
     crowded: np.ndarray
     false_alarm: np.ndarray
     detected: np.ndarray
+    snr_elem_bs: np.ndarray
 
 
 def _visible_beams(arr, oversampling: int) -> int:
@@ -313,6 +319,7 @@ def emulate_links(tau: np.ndarray, alpha: np.ndarray, k_bs: np.ndarray, k_ue: np
                                   / np.maximum(snr_meas, 1e-300))
     t_first = t_est[r, j]
     noise_std = std_true.copy()
+    snr_elem = np.full(L, np.nan)
     kb = k_bs[r, j].copy()
     ku = k_ue[r, j].copy()
     yz = element_yz(arr.rows, arr.cols, d_bs)
@@ -346,8 +353,11 @@ def emulate_links(tau: np.ndarray, alpha: np.ndarray, k_bs: np.ndarray, k_ue: np
         n = np.arange(i.size)
         t_first[i] = te[n, j1]
         noise_std[i] = 0.0                    # the extraction drew its own noise
-        snr_meas[i] = K * np.abs(ae[n, j1]) ** 2
-        std_meas[i] = first_delay_std_s(f, te, ae, j1, np.ones(i.size))
+        # the fit's residual floor (unresolved residue of the cluster above the thermal
+        # noise), which the chain's reported SNR and bounds are measured against
+        s2 = np.maximum(1.0, residual_power(z[got], f, te, ae))
+        snr_meas[i] = K * np.abs(ae[n, j1]) ** 2 / s2
+        std_meas[i] = first_delay_std_s(f, te, ae, j1, s2)
         std_true[i] = std_meas[i]
         amp2[i, j[i]] = np.abs(ae[n, j1]) ** 2
         # the first component's spatial signature: each path's share of it in the LS fit
@@ -367,6 +377,7 @@ def emulate_links(tau: np.ndarray, alpha: np.ndarray, k_bs: np.ndarray, k_ue: np
                                   oversampling=_REFINE_OVERSAMPLING)
         js = np.argmax(np.abs(Gs), axis=1)
         kb[i] = unit_vector(*uv_to_angles(U[n, js], V[n, js]))
+        snr_elem[i] = np.abs(Gs[n, js]) ** 2 / (arr.num_elements * np.maximum(nv, 1e-300) * s2)
     # 5. angles of a merged component (not in a crowd): from its spatial signature
     mj = merged[r, j] & valid & ~crowd
     if mj.any():
@@ -408,7 +419,9 @@ def emulate_links(tau: np.ndarray, alpha: np.ndarray, k_bs: np.ndarray, k_ue: np
         k_bs=kb, k_ue=ku,
         snr_true=np.where(fa, 0.0, K * amp2[r, j]) * nan, snr_meas=snr_meas * nan,
         std_tau_s=np.where(fa, std_meas, std_true) * nan, std_tau_meas_s=std_meas * nan,
-        path=np.where(fa | ~valid, -1, j), merged=mj & ~fa, crowded=crowd & valid & ~fa, false_alarm=fa, detected=cand)
+        path=np.where(fa | ~valid, -1, j), merged=mj & ~fa, crowded=crowd & valid & ~fa,
+        false_alarm=fa, detected=cand,
+        snr_elem_bs=np.where(crowd & valid & ~fa, snr_elem, np.nan))
 
 
 _CHUNK_BYTES = 128 * 2 ** 20   # working set of the merged-component search per chunk
@@ -433,8 +446,9 @@ def realistic_first_paths(table, radio, snr_post_lin: np.ndarray, grid: PilotGri
                k_bs=np.full((E, B, 3), np.nan), k_ue=np.full((E, B, 3), np.nan),
                snr_true=np.full((E, B), np.nan), snr_meas=np.full((E, B), np.nan),
                std_tau_s=np.full((E, B), np.nan), std_tau_meas_s=np.full((E, B), np.nan),
-               noise_std_s=np.full((E, B), np.nan), crowded=np.zeros((E, B), bool), row=np.full((E, B), -1), merged=np.zeros((E, B), bool),
-               false_alarm=np.zeros((E, B), bool))
+               noise_std_s=np.full((E, B), np.nan), crowded=np.zeros((E, B), bool),
+               row=np.full((E, B), -1), merged=np.zeros((E, B), bool),
+               false_alarm=np.zeros((E, B), bool), snr_elem_bs=np.full((E, B), np.nan))
     detected_rows = np.zeros(len(df), bool)
     phase = np.angle(df["gain_re"].to_numpy() + 1j * df["gain_im"].to_numpy())
     alpha_all = np.sqrt(np.maximum(snr_post_lin, 0.0) / K) * np.exp(1j * phase)
@@ -470,7 +484,7 @@ def realistic_first_paths(table, radio, snr_post_lin: np.ndarray, grid: PilotGri
             e = links[sl]
             for name in ("valid", "tau_s", "k_bs", "k_ue", "snr_true", "snr_meas",
                          "std_tau_s", "std_tau_meas_s", "noise_std_s", "merged", "crowded",
-                         "false_alarm"):
+                         "false_alarm", "snr_elem_bs"):
                 out[name][e, b] = getattr(r, name)
             n = np.arange(e.size)
             out["row"][e, b] = np.where(r.path >= 0, row_pad[sl][n, np.maximum(r.path, 0)], -1)

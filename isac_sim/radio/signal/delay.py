@@ -124,11 +124,22 @@ def _grid_peak(r: np.ndarray, spacing_hz: float, tau_start: float, oversampling:
     return tau_start + i / (Q * spacing_hz), prof[np.arange(L), i]
 
 
-def _residual_energy(z: np.ndarray, f: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """Return ``(L,)`` ``|z - D(tau) a_LS|^2`` of the LS fit of delays ``tau (L, n)`` (NaN:
-    unused) to ``z (L, K)``."""
-    a = ls_amplitudes(z, f, tau)
+def _residual_energy(z: np.ndarray, f: np.ndarray, tau: np.ndarray,
+                     amp: np.ndarray | None = None) -> np.ndarray:
+    """Return ``(L,)`` ``|z - D(tau) a|^2`` of the fit of delays ``tau (L, n)`` (NaN: unused)
+    to ``z (L, K)``, ``a`` = ``amp`` or the LS amplitudes."""
+    a = ls_amplitudes(z, f, tau) if amp is None else amp
     return np.sum(np.abs(z - np.einsum("lkn,ln->lk", _basis(f, tau), a)) ** 2, axis=1)
+
+
+def residual_power(z: np.ndarray, f: np.ndarray, tau: np.ndarray,
+                   amp: np.ndarray | None = None) -> np.ndarray:
+    """Return ``(L,)`` the residual power per pilot of the fit of delays ``tau (L, n)`` (NaN:
+    unused) to ``z (L, K)`` per degree of freedom, ``|z - D(tau) a|^2 / (K - n)`` (``amp``:
+    the fit's amplitudes, else the LS ones): the disturbance floor that unresolved residue
+    or phase-noise ICI leave above the thermal noise (1)."""
+    return _residual_energy(z, f, tau, amp) / np.maximum(z.shape[1]
+                                                         - np.isfinite(tau).sum(axis=1), 1)
 
 
 def _wrap(tau, tau_start, period):

@@ -23,7 +23,7 @@ import scipy.fft as sfft
 
 from .beams import beam_grid, beam_power, coarse_uv, extract_angles, refine_uv, uv_to_angles
 from .delay import _basis, centred_freqs, cfar_threshold, extract_esprit, extract_ml, \
-    first_delay_std_s, ls_amplitudes, newton_delay
+    first_delay_std_s, ls_amplitudes, newton_delay, residual_power
 from .grid import PilotGrid
 from .synth import element_yz, steering
 
@@ -181,7 +181,7 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     tau_i[r_i, j1i] = t1
     # the extraction's threshold is on the disturbance floor left by the sweep's components
     # (thermal unless phase-noise ICI raises it: ICI is no path)
-    level = np.ceil(np.log2(np.maximum(_disturbance(z1, f, tau_i), 1.0)))
+    level = np.ceil(np.log2(np.maximum(residual_power(z1, f, tau_i), 1.0)))
     t_b = np.full((len(i), sig.max_paths), np.nan)
     for lvl in np.unique(level):
         rows = np.flatnonzero(level == lvl)
@@ -205,7 +205,7 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     c = ls_amplitudes(z1, f, tau_fit)
     # disturbance power per pilot from the fit residual: the thermal floor (1) unless phase
     # noise ICI or unresolved residue raise it, which then lowers the SNR behind the stds
-    s2 = np.maximum(1.0, _disturbance(z1, f, tau_fit, c))
+    s2 = np.maximum(1.0, residual_power(z1, f, tau_fit, c))
     c1 = c[r_i, j_first]
     res["tau"][i] = t1
     res["snr_post"][i] = K * np.abs(c1) ** 2 / s2
@@ -216,17 +216,6 @@ def estimate_links(Y: np.ndarray, grid: PilotGrid, arr, ua, sig, gamma: float,
     res["snr_elem_bs"][i] = snr_elem / s2
     res["theta_bs"][i], res["phi_bs"][i] = uv_to_angles(u1, v1)
     return res
-
-
-def _disturbance(z: np.ndarray, f: np.ndarray, tau: np.ndarray,
-                 amp: np.ndarray | None = None) -> np.ndarray:
-    """Return ``(n,)`` the residual power per pilot of the LS fit of delays ``tau (n, P)``
-    (NaN: unused) to ``z (n, K)``, per degree of freedom (``amp``: the fit's amplitudes, else
-    solved)."""
-    c = ls_amplitudes(z, f, tau) if amp is None else amp
-    resid = z - np.einsum("lkn,ln->lk", _basis(f, tau), c)
-    return np.sum(np.abs(resid) ** 2, axis=1) / np.maximum(z.shape[1]
-                                                         - np.isfinite(tau).sum(axis=1), 1)
 
 
 def _strongest_beams(power: np.ndarray, u: np.ndarray, v: np.ndarray, arr, n: int
