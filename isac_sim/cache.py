@@ -59,6 +59,14 @@ Log = Callable[[str], object]
 
 
 # ----------------------------------------------------------------------------- atomic folders
+def user_cache_dir() -> Path:
+    """Return the user's isac-sim cache folder, ``${XDG_CACHE_HOME:-~/.cache}/isac-sim``:
+    where long-lived generated data (VO datasets, training work folders) goes by default, out
+    of any checkout so it survives a fresh clone."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "isac-sim"
+
+
 def _tmp_name(name: str) -> str:
     return f"{TMP_PREFIX}{name}-{os.getpid()}-{uuid.uuid4().hex[:8]}-{_HOST}"
 

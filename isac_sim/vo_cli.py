@@ -15,6 +15,7 @@ from pathlib import Path
 from vo.data import find_sequences
 from vo.preprocess import DEEPVO_PREPROCESS, PreprocessConfig
 
+from .cache import user_cache_dir
 from .geometry.errors import InputError
 from .vo_eval import add_eval_arguments, cmd_eval
 
@@ -22,19 +23,29 @@ from .vo_eval import add_eval_arguments, cmd_eval
 # ----------------------------------------------------------------------------------- dataset
 def _cmd_dataset(args) -> int:
     # deferred: pandas, sionna, mitsuba (vo_data runs the pipeline; the CLI starts without them)
-    from .vo_data import DatasetSpec, render_dataset  # noqa: PLC0415
+    from .vo_data import DatasetSpec, default_dataset_dir, render_dataset  # noqa: PLC0415
 
     spec = DatasetSpec(base_scenario=args.scenario, sequences=args.sequences, seed=args.seed,
                        frames=args.frames, speed_mps=tuple(args.speed_mps),
                        width=args.width, height=args.height, spp=args.spp,
                        integrator=args.integrator)
-    out = render_dataset(spec, args.out, progress=not args.quiet, overwrite=args.overwrite,
-                         log=(lambda *a, **k: None) if args.quiet else print)
-    print(f"{len(out)} sequences in {args.out}")
+    where = Path(args.out) if args.out else default_dataset_dir(spec)
+    if not args.quiet:
+        print(f"dataset folder: {where}")
+    out = render_dataset(spec, where, progress=not args.quiet, overwrite=args.overwrite,
+                         log=(lambda *a, **k: None) if args.quiet else print,
+                         workers=args.workers)
+    print(f"{len(out)} sequences in {where}")
     return 0
 
 
 # ------------------------------------------------------------------------------------- train
+def default_workdir(kind: str) -> Path:
+    """Return the default training work folder, ``<user cache>/vo-train/<kind>``
+    (``${XDG_CACHE_HOME:-~/.cache}/isac-sim``): checkpoints survive a fresh checkout."""
+    return user_cache_dir() / "vo-train" / kind
+
+
 def _sequence_folders(paths: list[str], field: str) -> list[Path]:
     out = []
     for path in paths:
@@ -84,7 +95,9 @@ def _cmd_train(args) -> int:
     if overlap:
         raise InputError("--val", f"{len(overlap)} validation sequences are also training ones",
                          "validate on sequences of other world seeds")
-    workdir = Path(args.workdir) if args.workdir else Path("runs") / "vo_train" / args.kind
+    workdir = Path(args.workdir) if args.workdir else default_workdir(args.kind)
+    if not args.quiet:
+        print(f"work folder: {workdir}")
     s = train(tr, va, model_cfg=mc, prep_cfg=pc, train_cfg=tc, workdir=workdir, out=args.out,
               resume=args.resume, init=args.init, progress=not args.quiet,
               log=(lambda *a, **k: None) if args.quiet else print)
@@ -107,7 +120,12 @@ def register(sub) -> None:
 
     d = vsub.add_parser("dataset", help="render training sequences (KITTI layout) from "
                         "seeded worlds, routes, lighting and speeds")
-    d.add_argument("--out", required=True, help="dataset folder (one sub-folder per sequence)")
+    d.add_argument("--out", default=None,
+                   help="dataset folder, one sub-folder per sequence (default: a folder named "
+                        "after the options under ${XDG_CACHE_HOME:-~/.cache}/isac-sim/"
+                        "vo-datasets/, printed at the start)")
+    d.add_argument("--workers", type=int, default=1,
+                   help="sequences rendered in parallel processes (default 1)")
     d.add_argument("--sequences", type=int, default=10, help="number of sequences")
     d.add_argument("--seed", type=int, default=0,
                    help="sequence i uses world/route/lighting seed SEED + i")
@@ -132,7 +150,8 @@ def register(sub) -> None:
                    help="validation sequences (of other world seeds)")
     t.add_argument("--out", default=None, help="exported model .pt (best epoch, no optimiser state)")
     t.add_argument("--workdir", default=None,
-                   help="checkpoints last.pt/best.pt + history (default runs/vo_train/KIND)")
+                   help="checkpoints last.pt/best.pt + history (default "
+                        "${XDG_CACHE_HOME:-~/.cache}/isac-sim/vo-train/KIND)")
     t.add_argument("--resume", action="store_true", help="continue from WORKDIR/last.pt")
     t.add_argument("--image-size", type=int, nargs=2, default=(64, 192), metavar=("H", "W"),
                    help="network input size, multiples of 64")

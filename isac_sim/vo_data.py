@@ -13,24 +13,34 @@ any sequence can be regenerated alone, and two datasets with disjoint seed range
 The camera is the base scenario's (``scenes/default.yaml``: 640 x 192, 90 deg, direct, 4 spp)
 unless overridden, so the training frames look like the frames the models are used on. Each
 sequence is written as ``OUT/NN/`` (KITTI odometry layout, hard links into the frame cache
-``OUT/.cache``) and described in ``OUT/dataset.json``.
+``OUT/.cache``) and described in ``OUT/dataset.json``. ``OUT`` defaults to a folder named
+after the spec under the user's cache (:func:`default_dataset_dir`,
+``${XDG_CACHE_HOME:-~/.cache}/isac-sim/vo-datasets/``), out of the checkout; an interrupted
+run continues where it stopped, and ``workers`` renders sequences in parallel processes
+(each its own sequence; the frame cache is safe to share, the manifest is written by the
+parent alone), with the same frames as a serial run.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from .cache import user_cache_dir
 from .camera import export_sequence
 from .camera.render import camera_trajectory
 from .geometry import InputError
 from .pipeline import build_context
 from .pipeline.camera import render_scenario
 from .scenario import load_scenario
+from .threads import configure_threads
 
 #: The base scenario of a dataset: the flagship scenario, shipped inside the package (a copy of
 #: scenes/default.yaml, kept equal by tests/test_vo_data.py) so an installed wheel has it too.
@@ -94,49 +104,107 @@ def sequence_overrides(seed: int, spec: DatasetSpec, cache_dir: Path) -> dict:
     return ov
 
 
-def render_dataset(spec: DatasetSpec, out: str | Path, *, progress: bool = True,
-                   overwrite: bool = False, log: Callable[..., None] = print) -> list[Path]:
+def default_dataset_dir(spec: DatasetSpec) -> Path:
+    """Return the default folder of a dataset: ``<user cache>/vo-datasets/<name>``, the name
+    from the spec's seed, sequence and frame counts and camera overrides (e.g.
+    ``seed1000-n10-f300``, ``seed1004-n6-f300-320x96``); a custom base scenario adds its file
+    stem."""
+    name = f"seed{spec.seed}-n{spec.sequences}-f{spec.frames}"
+    if spec.width is not None or spec.height is not None:
+        name += f"-{spec.width or 'w'}x{spec.height or 'h'}"
+    if spec.spp is not None:
+        name += f"-spp{spec.spp}"
+    if spec.integrator is not None:
+        name += f"-{spec.integrator}"
+    lo, hi = spec.speed_mps
+    if (lo, hi) != (5.0, 12.0):
+        name += f"-v{lo:g}-{hi:g}"
+    if spec.base_scenario is not None:
+        name += f"-{Path(spec.base_scenario).stem}"
+    return user_cache_dir() / "vo-datasets" / name
+
+
+def _render_sequence(base: str, spec: DatasetSpec, i: int, out: Path, progress: bool,
+                     log: Callable[..., None], threads: int | None = None) -> dict:
+    """Render sequence ``i`` of ``spec`` into ``out/NN``; return its manifest record.
+    ``threads``: pin this process's compute threads (a worker of a parallel run)."""
+    if threads is not None:
+        configure_threads(threads)
+    seed = spec.seed + i
+    name = f"{i:02d}"
+    cache = out / ".cache"
+    ov = sequence_overrides(seed, spec, cache)
+    scn = load_scenario(base, ov)
+    ctx = build_context(scn, cache_dir=cache, progress=progress, log=log)
+    n_cam = len(camera_trajectory(ctx.gt, scn.camera)[0])
+    n = min(n_cam, spec.frames)
+    log(f"sequence {name} (seed {seed}): {n} frames, speed {ov['trajectory.speed_mps']:.1f} m/s")
+    seq = render_scenario(scn, ctx=ctx, frames=np.arange(n), progress=progress, log=log)
+    export_sequence(seq.folder, out / name)
+    T = seq.T_world_cam
+    path_m = float(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).sum())
+    return {"name": name, "seed": seed, "frames": len(seq), "path_length_m": path_m,
+            "lighting": seq.info.get("lighting"), "key": seq.key,
+            "overrides": json.loads(json.dumps(ov))}
+
+
+def _quiet(*_a, **_k) -> None:
+    return None
+
+
+def render_dataset(spec: DatasetSpec, out: str | Path | None = None, *, progress: bool = True,
+                   overwrite: bool = False, log: Callable[..., None] = print,
+                   workers: int = 1) -> list[Path]:
     """Render the sequences of ``spec`` into ``out/NN`` and return their folders.
 
-    Sequences already in ``out`` (same seed and overrides in ``dataset.json``) are kept unless
-    ``overwrite``, so an interrupted run continues where it stopped.
+    ``out`` None: :func:`default_dataset_dir`. Sequences already in ``out`` (same seed and
+    overrides in ``dataset.json``) are kept unless ``overwrite``, so an interrupted run
+    continues where it stopped; the manifest is rewritten after every sequence. ``workers``
+    > 1 renders the missing sequences in that many processes (spawned; each pinned to
+    ``cpu_count // workers`` compute threads), with the frames of a serial run.
     """
-    out = Path(out)
+    if workers < 1:
+        raise InputError("--workers", f"{workers} is not positive", "give >= 1")
+    out = Path(out) if out is not None else default_dataset_dir(spec)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / ".cache"
     manifest_path = out / "dataset.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     done = {s["name"]: s for s in manifest.get("sequences", [])}
     base = spec.base_scenario or str(DEFAULT_SCENARIO)
-    records, folders = [], []
+    records: dict[int, dict] = {}
+    todo = []
     for i in range(spec.sequences):
-        seed = spec.seed + i
         name = f"{i:02d}"
-        folder = out / name
-        ov = sequence_overrides(seed, spec, cache)
-        ov_json = json.loads(json.dumps(ov))
+        ov_json = json.loads(json.dumps(sequence_overrides(spec.seed + i, spec, cache)))
         prev = done.get(name)
         if (not overwrite and prev is not None and prev.get("overrides") == ov_json
-                and (folder / "poses.txt").exists()):
-            log(f"sequence {name} (seed {seed}): already there")
-            records.append(prev)
-            folders.append(folder)
-            continue
-        scn = load_scenario(base, ov)
-        ctx = build_context(scn, cache_dir=cache, progress=progress, log=log)
-        n_cam = len(camera_trajectory(ctx.gt, scn.camera)[0])
-        n = min(n_cam, spec.frames)
-        log(f"sequence {name} (seed {seed}): {n} frames, speed {ov['trajectory.speed_mps']:.1f} m/s")
-        seq = render_scenario(scn, ctx=ctx, frames=np.arange(n), progress=progress, log=log)
-        export_sequence(seq.folder, folder)
-        T = seq.T_world_cam
-        path_m = float(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).sum())
-        records.append({"name": name, "seed": seed, "frames": len(seq), "path_length_m": path_m,
-                        "lighting": seq.info.get("lighting"), "key": seq.key,
-                        "overrides": ov_json})
-        folders.append(folder)
-        manifest = {"spec": asdict(spec), "base_scenario": base, "sequences": records}
-        manifest_path.write_text(json.dumps(manifest, indent=1))
-    manifest = {"spec": asdict(spec), "base_scenario": base, "sequences": records}
-    manifest_path.write_text(json.dumps(manifest, indent=1))
-    return folders
+                and (out / name / "poses.txt").exists()):
+            log(f"sequence {name} (seed {spec.seed + i}): already there")
+            records[i] = prev
+        else:
+            todo.append(i)
+
+    def save():
+        recs = [records[i] for i in sorted(records)]
+        manifest_path.write_text(json.dumps({"spec": asdict(spec), "base_scenario": base,
+                                             "sequences": recs}, indent=1))
+
+    if workers == 1 or len(todo) <= 1:
+        for i in todo:
+            records[i] = _render_sequence(base, spec, i, out, progress, log)
+            save()
+    else:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        ctx = multiprocessing.get_context("spawn")      # Dr.Jit / LLVM state does not fork
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+            jobs = {pool.submit(_render_sequence, base, spec, i, out, False, _quiet, threads): i
+                    for i in todo}
+            for job in as_completed(jobs):
+                i = jobs[job]
+                records[i] = job.result()
+                log(f"sequence {i:02d} (seed {spec.seed + i}): {records[i]['frames']} frames "
+                    "rendered")
+                save()
+    save()
+    return [out / f"{i:02d}" for i in range(spec.sequences)]

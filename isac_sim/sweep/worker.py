@@ -21,45 +21,11 @@ import traceback
 from pathlib import Path
 
 from .. import __version__
-from ..llvm import configure_llvm
+from ..threads import configure_threads
 
-THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-              "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS")
-
-_threads: int | None = None
 # Runs set Mitsuba's global variant (radio vs rgb): two runs in one process must not overlap,
 # e.g. on a Dask worker started with --nthreads > 1.
 _run_lock = threading.Lock()
-
-
-def configure_threads(n: int | None) -> None:
-    """Pin the number of compute threads of this process to ``n`` (None: leave as is).
-
-    Environment variables reach BLAS/OpenMP (and torch's default) when set before they load;
-    Dr.Jit is set through its API (after pointing it at a usable libLLVM), torch and OpenCV too
-    when already imported.
-    """
-    global _threads
-    if n is None:
-        return
-    n = max(1, int(n))
-    if _threads != n:
-        for var in THREAD_ENV:
-            os.environ[var] = str(n)
-        try:
-            configure_llvm()
-            import drjit  # noqa: PLC0415  # deferred: drjit (after the thread count is pinned)
-
-            drjit.set_thread_count(n)
-        except Exception:  # noqa: BLE001 -- no usable Dr.Jit: the run itself will say why
-            pass
-        _threads = n
-    if "torch" in sys.modules:
-        torch = sys.modules["torch"]
-        if torch.get_num_threads() != n:
-            torch.set_num_threads(n)
-    if "cv2" in sys.modules:
-        sys.modules["cv2"].setNumThreads(n)
 
 
 def _watch_parent(parent_pid: int) -> None:
