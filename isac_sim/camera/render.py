@@ -116,6 +116,10 @@ class FrameRenderer:
         self.integrator = mi.load_dict(self.method.plugin())
         self._sky_integrator = mi.load_dict({"type": "direct"})
         self.gain = exposure_gain(self.light, lighting)
+        self._render = _frozen_render(mi)
+        """``render(scene, sensor, integrator, spp, seed)``: ``mi.render`` recorded once per
+        scene and pass size and replayed for every frame (Dr.Jit's ``freeze``): the same
+        kernels with the new pose, without tracing the integrator again per frame."""
 
     def _sensor(self, spp: int, index: int = 0) -> dict:
         ox, oy = self.cam.mitsuba_principal_offset()
@@ -155,8 +159,8 @@ class FrameRenderer:
         sensor = self.sensors[f"cam_{side}"]
         acc = None
         for p, n in enumerate(self.passes):
-            img = np.array(self.mi.render(self.scene, sensor=sensor, integrator=self.integrator,
-                                          spp=n, seed=int(seed) * 4096 + p), np.float32)
+            img = np.array(self._render(self.scene, sensor, self.integrator, n,
+                                        int(seed) * 4096 + p), np.float32)
             acc = img * n if acc is None else acc + img * n
         out = acc / sum(self.passes)
         alpha = out[..., 3:4]
@@ -209,6 +213,42 @@ class FrameRenderer:
         si = self.scene.ray_intersect_preliminary(ray)
         t = np.where(si.is_valid().numpy(), si.t.numpy(), np.nan)
         return (t / norm).reshape(cam.height, cam.width).astype(np.float32)
+
+
+def _frozen_render(mi) -> "_FrozenRender":
+    """Return :class:`_FrozenRender` for the loaded Mitsuba module ``mi``."""
+    return _FrozenRender(mi)
+
+
+class _FrozenRender:
+    """``render(scene, sensor, integrator, spp, seed)``: ``mi.render`` through
+    ``drjit.freeze``. The first call with a given scene, sensor, integrator and ``spp`` records
+    the kernels it launches; later calls replay them on the current scene state (the pose set
+    through ``mi.traverse``), so the integrator is traced once per sequence instead of once
+    per frame. The seed is passed as a Dr.Jit value, so a new seed replays rather than
+    re-records. The images are bit-identical to plain ``mi.render`` (tested). A scene that
+    cannot be recorded (no emitter: the ``albedo`` integrator's, whose inner integrator's
+    virtual calls find no instance), or a Dr.Jit without ``freeze``, is rendered plainly;
+    ``frozen`` says which."""
+
+    def __init__(self, mi):
+        import drjit as dr  # noqa: PLC0415  # deferred: drjit (loaded with mitsuba)
+
+        self.mi = mi
+        self._frozen = dr.freeze(self._plain) if hasattr(dr, "freeze") else None
+        self.frozen = self._frozen is not None
+
+    def _plain(self, scene, sensor, integrator, spp, seed):
+        return self.mi.render(scene, sensor=sensor, integrator=integrator, spp=spp, seed=seed)
+
+    def __call__(self, scene, sensor, integrator, spp: int, seed: int):
+        if self.frozen:
+            try:
+                return self._frozen(scene, sensor, integrator, int(spp),
+                                    self.mi.UInt32(int(seed)))
+            except RuntimeError:
+                self.frozen = False
+        return self._plain(scene, sensor, integrator, int(spp), int(seed))
 
 
 def to_srgb8(linear: np.ndarray) -> np.ndarray:

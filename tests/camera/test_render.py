@@ -359,3 +359,26 @@ def test_sionna_scene_gets_textures_from_its_radio_materials(tmp_path):
     both = np.isfinite(t) & np.isfinite(ours)
     assert both.sum() > 20
     assert np.allclose(ours[both], (t / n)[both], rtol=1e-4, atol=1e-3)
+
+
+def test_frozen_render_is_bit_identical_to_plain_mitsuba_render(world):
+    """Frames replayed from Dr.Jit's recorded kernels (drjit.freeze) equal plain mi.render of
+    the same scene, pose and seed, bit for bit, across poses and seeds; the albedo integrator's
+    emitter-less scene, which cannot be recorded, falls back to plain rendering."""
+    from isac_sim.camera.render import FrameRenderer, resolve_lighting
+
+    cfg = CameraConfig(width=96, height=48, spp=2, integrator="direct")
+    r = FrameRenderer(world, cfg, texture_seed=0, lighting=resolve_lighting(cfg.lighting))
+    mi = r.mi
+    sensor = r.sensors["cam_left"]
+    for k, T in enumerate([pose(), pose(x=2.0, yaw=0.2), pose(x=-1.0, y=0.5, yaw=-0.1)]):
+        r._set_pose("left", T)
+        r.params.update()
+        fast = np.array(r._render(r.scene, sensor, r.integrator, 2, 17 + k))
+        plain = np.array(mi.render(r.scene, sensor=sensor, integrator=r.integrator, spp=2,
+                                   seed=17 + k))
+        np.testing.assert_array_equal(fast, plain)
+    assert r._render.frozen
+    alb = renderer(world, width=64, height=32, spp=1)
+    alb.render_linear(pose(), seed=0)
+    assert not alb._render.frozen
