@@ -116,7 +116,7 @@ class FrameRenderer:
         self.integrator = mi.load_dict(self.method.plugin())
         self._sky_integrator = mi.load_dict({"type": "direct"})
         self.gain = exposure_gain(self.light, lighting)
-        self._render = _frozen_render(mi)
+        self._render = _FrozenRender(mi)
         """``render(scene, sensor, integrator, spp, seed)``: ``mi.render`` recorded once per
         scene and pass size and replayed for every frame (Dr.Jit's ``freeze``): the same
         kernels with the new pose, without tracing the integrator again per frame."""
@@ -213,11 +213,6 @@ class FrameRenderer:
         si = self.scene.ray_intersect_preliminary(ray)
         t = np.where(si.is_valid().numpy(), si.t.numpy(), np.nan)
         return (t / norm).reshape(cam.height, cam.width).astype(np.float32)
-
-
-def _frozen_render(mi) -> "_FrozenRender":
-    """Return :class:`_FrozenRender` for the loaded Mitsuba module ``mi``."""
-    return _FrozenRender(mi)
 
 
 class _FrozenRender:

@@ -27,7 +27,7 @@ import numpy as np
 from ..geometry import rot_z
 from .clock import ue_clock_offsets
 from .crlb import angle_std_corr, toa_std_s, upa_angle_cov
-from .link_budget import LinkBudget, first_detected_paths, leakage_angle_cov, \
+from .link_budget import LinkBudget, first_detected_paths, link_leakage_covs, \
     toa_std_with_floors, with_angle_floor
 from .measurement_model import MeasurementModel, register_measurement_model
 from .measurements import SPEED_OF_LIGHT, RadioMeasurements
@@ -200,18 +200,12 @@ class GeometricModel(MeasurementModel):
                                                rows["phi_t"].to_numpy()),
                                    (E, B), float(self.thresholds.min()) if realistic
                                    else 10 ** (m.detection_snr_db / 10))
-        if realistic and m.signal.multipath_leakage > 0:
+        if realistic:
             # the chain's reported stds carry its multipath error budget at the measured
             # K-factor (link_budget.leakage_angle_cov); the ideal receiver resolves every path
-            lam, kf = m.signal.multipath_leakage, feats["k_factor_db"]
-            for b, bs in enumerate(radio.base_stations):
-                a = bs.array
-                cov_bs[:, b] = cov_bs[:, b] + leakage_angle_cov(
-                    aoa_t[:, b], aoa_p[:, b], a.rows, a.cols, a.spacing_wavelengths, kf[:, b], lam)
-            ua = radio.ue_array
-            if ua.num_elements > 1:
-                cov_ue = cov_ue + leakage_angle_cov(aod_t, aod_p, ua.rows, ua.cols,
-                                                    ua.spacing_wavelengths, kf, lam)
+            leak_bs, leak_ue = link_leakage_covs(radio, aoa_t, aoa_p, aod_t, aod_p,
+                                                 feats["k_factor_db"])
+            cov_bs, cov_ue = cov_bs + leak_bs, cov_ue + leak_ue
         s_at, s_ap, c_a = angle_std_corr(cov_bs)
         s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         los_ref = los_snr_ref_db(radio, lb, mask(aoa_t), mask(aoa_p), mask(aod_t), mask(aod_p))

@@ -76,10 +76,10 @@ def leakage_angle_cov(theta: np.ndarray, phi: np.ndarray, rows: int, cols: int,
     ``leakage`` is an error-budget constant of the receiver, like the GNSS multipath sigma
     models that ARAIM applies: fitted once to the signal chain's errors on the ray-traced
     links of ``scenes/default_signal.yaml`` and checked on the stress suite's
-    ``signal_level`` scenario (docs/radio.md, "Reported angle stds in multipath"); 0 turns the
-    term off. ``k_factor_db`` NaN (no estimate) or +inf (no other path), or NaN angles, give
-    no term. A
-    single row or column (no resolution along that axis) gives infinite variances there.
+    ``signal_level`` scenario (docs/radio_signal.md, "Multipath error budget of the
+    angles"); 0 turns the term off. ``k_factor_db`` NaN (no estimate) or +inf (no other path),
+    or NaN angles, give no term. A single row or column (no resolution along that axis) gives
+    infinite variances there.
     """
     k = np.asarray(k_factor_db, dtype=float)
     rho = np.where(np.isfinite(k), 10.0 ** (-np.where(np.isfinite(k), k, 0.0) / 20.0), 0.0)
@@ -93,6 +93,29 @@ def leakage_angle_cov(theta: np.ndarray, phi: np.ndarray, rows: int, cols: int,
     fin = np.isfinite(th) & np.isfinite(ph)
     cov = uv_to_angle_cov(np.where(fin, th, np.pi / 2), np.where(fin, ph, 0.0), var_u, var_v)
     return np.where((fin & (leakage * rho > 0))[..., None, None], cov, 0.0)
+
+
+def link_leakage_covs(radio, aoa_theta: np.ndarray, aoa_phi: np.ndarray,
+                      aod_theta: np.ndarray, aod_phi: np.ndarray, k_factor_db: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(E, B, 2, 2)`` the :func:`leakage_angle_cov` terms [rad²] of every link's AoA
+    (each base station's array) and AoD (the UE array; zero for a single element) at the
+    measured angles and K-factors ``(E, B)``, with ``radio.measurement.signal.
+    multipath_leakage`` (all zero when it is 0)."""
+    lam = radio.measurement.signal.multipath_leakage
+    E, B = np.shape(k_factor_db)
+    out_bs, out_ue = np.zeros((E, B, 2, 2)), np.zeros((E, B, 2, 2))
+    if lam <= 0:
+        return out_bs, out_ue
+    for b, bs in enumerate(radio.base_stations):
+        a = bs.array
+        out_bs[:, b] = leakage_angle_cov(aoa_theta[:, b], aoa_phi[:, b], a.rows, a.cols,
+                                         a.spacing_wavelengths, k_factor_db[:, b], lam)
+    ua = radio.ue_array
+    if ua.num_elements > 1:
+        out_ue = leakage_angle_cov(aod_theta, aod_phi, ua.rows, ua.cols,
+                                   ua.spacing_wavelengths, k_factor_db, lam)
+    return out_bs, out_ue
 
 
 @dataclass(frozen=True)

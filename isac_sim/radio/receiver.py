@@ -141,9 +141,9 @@ class ReceiverResult:
     ``merged`` whether another path shares the component; ``false_alarm``; ``detected``
     ``(L, P)`` the components detected in the search (the multipath a receiver sees);
     ``snr_elem_bs`` the per-element SNR of a crowded link's first component in its LS
-    spatial signature over the extracted delays, ``|g|^2 / (M_bs nv)`` (the chain's AoA-bound
-    input: lower than the post-processing SNR over ``M_bs`` where another component shares
-    the delay cell; NaN on other links).
+    spatial signature over the extracted delays, over the fit's residual floor ``s2``,
+    ``|g|^2 / (M_bs nv s2)`` (the chain's AoA-bound input: lower than the post-processing SNR
+    over ``M_bs`` where another component shares the delay cell; NaN on other links).
     """
 
     valid: np.ndarray

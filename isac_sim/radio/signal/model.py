@@ -29,7 +29,7 @@ import numpy as np
 from ...geometry.errors import InputError
 from ..clock import ue_clock_offsets
 from ..crlb import angle_std_corr, pilot_delay_std_s, upa_angle_cov
-from ..link_budget import LinkBudget, first_detected_paths, leakage_angle_cov, \
+from ..link_budget import LinkBudget, first_detected_paths, link_leakage_covs, \
     toa_std_with_floors, with_angle_floor
 from ..measurement_model import MeasurementModel, register_measurement_model
 from ..measurements import SPEED_OF_LIGHT, RadioMeasurements
@@ -164,7 +164,9 @@ class SignalModel(MeasurementModel):
 
         crlb = self.first_path_crlb(table)
         ct_a, cp_a, cc_a = angle_std_corr(crlb["aoa_cov"])
-        leak_bs, leak_ue = self._leakage_cov(g)
+        leak_bs, leak_ue = link_leakage_covs(radio, g["aoa_theta_rad"], g["aoa_phi_rad"],
+                                             g["aod_theta_rad"], g["aod_phi_rad"],
+                                             g["k_factor_db"])
         ua_cov = with_angle_floor(g["cov_ue"] + leak_ue, m.min_std_angle_rad)
         cal = self._calibration_cov(g)
         bs_cov = with_angle_floor(g["cov_bs"] + cal + leak_bs, m.min_std_angle_rad)
@@ -209,28 +211,6 @@ class SignalModel(MeasurementModel):
             # a UPA cannot tell front from back: its estimates are front-side (beams.py)
             aoa_front_side=tuple(bs.array.num_elements > 1 for bs in radio.base_stations),
             aod_front_side=radio.ue_array.num_elements > 1)
-
-    def _leakage_cov(self, g: dict) -> tuple[np.ndarray, np.ndarray]:
-        """Return ``(E, B, 2, 2)`` the multipath-leakage terms [rad²] of the AoA and the AoD
-        covariances at the measured angles and K-factors
-        (:func:`isac_sim.radio.link_budget.leakage_angle_cov`, ``signal.multipath_leakage``)."""
-        lam = self.radio.measurement.signal.multipath_leakage
-        E, B = g["valid"].shape
-        out_bs, out_ue = np.zeros((E, B, 2, 2)), np.zeros((E, B, 2, 2))
-        if lam <= 0:
-            return out_bs, out_ue
-        ua = self.radio.ue_array
-        for b, bs in enumerate(self.radio.base_stations):
-            a = bs.array
-            out_bs[:, b] = leakage_angle_cov(g["aoa_theta_rad"][:, b], g["aoa_phi_rad"][:, b],
-                                             a.rows, a.cols, a.spacing_wavelengths,
-                                             g["k_factor_db"][:, b], lam)
-            if ua.num_elements > 1:
-                out_ue[:, b] = leakage_angle_cov(g["aod_theta_rad"][:, b],
-                                                 g["aod_phi_rad"][:, b], ua.rows, ua.cols,
-                                                 ua.spacing_wavelengths,
-                                                 g["k_factor_db"][:, b], lam)
-        return out_bs, out_ue
 
     def _calibration_cov(self, g: dict) -> np.ndarray:
         """Return ``(E, B, 2, 2)`` the AoA covariance [rad²] that the element phase errors
