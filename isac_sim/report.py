@@ -299,7 +299,7 @@ def _table_blocks(metrics: dict) -> dict:
     only the common keys (their extras have their own section), ``gating`` is left out."""
     out = {}
     for name, m in metrics.items():
-        if name in ("gating", "conditions", "targets_3gpp") or not isinstance(m, dict):
+        if name in ("gating", "conditions", "targets_3gpp", "comms") or not isinstance(m, dict):
             continue
         out[name] = m if name == "radio" else {k: v for k, v in m.items() if k in METRIC_KEYS}
     return out
@@ -328,6 +328,82 @@ def camera_section(scn, cam, *, plots: bool) -> list[str]:
         "- `isac-sim render SCENARIO.yaml --out DIR` writes the whole sequence in KITTI "
         "odometry layout", "",
         *(["![camera preview](plots/camera_preview.png)", ""] if plots else [])]
+
+
+STRATEGY_COLORS = {"exhaustive": "k", "fused": "tab:green", "radio": "tab:red"}
+
+
+def plot_comms(plots: Path, table) -> None:
+    """Write ``comms_rate_cdf.png`` (CDF of each strategy's spectral efficiency after the
+    training overhead) and ``comms_rate_vs_error.png`` (each position-aided epoch's SNR loss
+    against the exhaustive sweep, over the error of the estimate it pointed from)."""
+    plt = plot_backend()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, rows in table.groupby("strategy", sort=False):
+        se = np.sort(rows.se_effective_bps_hz.to_numpy())
+        ax.plot(se, np.arange(1, len(se) + 1) / len(se), color=STRATEGY_COLORS.get(name),
+                label=name, drawstyle="steps-post")
+    ax.set_xlabel("spectral efficiency after beam training [bit/s/Hz] (NR MCS)")
+    ax.set_ylabel("CDF over epochs")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(plots / "comms_rate_cdf.png", dpi=120)
+    plt.close(fig)
+    ex = table[table.strategy == "exhaustive"].set_index("epoch").snr_db
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, rows in table.groupby("strategy", sort=False):
+        rows = rows[np.isfinite(rows.pos_err_m.to_numpy())]
+        if name == "exhaustive" or not len(rows) or not len(ex):
+            continue
+        loss = ex.loc[rows.epoch].to_numpy() - rows.snr_db.to_numpy()
+        ax.plot(rows.pos_err_m, np.maximum(loss, 1e-3), ".", ms=4, alpha=0.6,
+                color=STRATEGY_COLORS.get(name), label=name)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("error of the position estimate the beam came from [m]")
+    ax.set_ylabel("SNR loss against the exhaustive sweep [dB]")
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(plots / "comms_rate_vs_error.png", dpi=120)
+    plt.close(fig)
+
+
+def comms_section(metrics: dict, *, plots: bool) -> list[str]:
+    """The report's ``## Communication`` lines from the ``comms`` block of ``metrics``."""
+    c = metrics["comms"]
+    sizes = sorted(set(c["codebook_size"].values()))
+    full = max(c["full_sweep_overhead"].values())
+    head = ("| strategy | median SNR [dB] | mean SE Shannon | mean SE NR-MCS | after training | "
+            "outage | training overhead | beams swept | same beam as sweep | SNR loss [dB] |")
+    lines = [
+        "## Communication", "",
+        f"Beam management every {c['period_s'] * 1e3:g} ms: a DFT codebook of "
+        f"{'/'.join(str(n) for n in sizes)} beams per base station (a full sweep takes "
+        f"{100 * full:.2g} % of the air time at {c['ssb_symbols']} OFDM symbols per beam), the "
+        f"UE served by the best measured (base station, beam). Spectral efficiency [bit/s/Hz] on "
+        f"{c['subcarriers']} subcarriers of the traced channel: Shannon, and the NR MCS (TS "
+        f"38.214 Table 5.1.3.1-2) under the attenuated Shannon bound (α = "
+        f"{c['shannon_attenuation']:g}); outage: no MCS fits. Position-aided strategies sweep only "
+        "the beams towards their estimate's confidence region (docs/comms.md).", "",
+        head, "|---" * (head.count("|") - 1) + "|"]
+    for name in c["strategies"]:
+        m = c[name]
+        loss = m.get("mean_snr_loss_db")
+        agree = m.get("beam_agreement")
+        lines.append(
+            f"| {name} | {m['median_snr_db']:.1f} | {m['mean_se_bps_hz']:.2f} | "
+            f"{m['mean_nr_se_bps_hz']:.2f} | {m['mean_effective_se_bps_hz']:.2f} | "
+            f"{_num(m['outage'], pct=True)} | {100 * m['training_overhead']:.2g} % | "
+            f"{m['mean_beams_swept']:.1f} | {_num(agree, pct=True)} | "
+            f"{'-' if loss is None else f'{loss:.2f}'} |")
+    lines.append("")
+    if plots:
+        lines += ["![rate CDF by beam strategy](plots/comms_rate_cdf.png)", "",
+                  "![SNR loss against position error](plots/comms_rate_vs_error.png)", ""]
+    return lines
 
 
 def _targets_lines(metrics: dict) -> list[str]:
@@ -371,7 +447,8 @@ def _header(scn, gt, radio, links) -> list[str]:
         *(f"- **warning**: {n}" for n in getattr(radio.meas, "notes", ())), ""]
 
 
-def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=None) -> None:
+def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=None,
+                comms=None) -> None:
     """Write the run's figures into folder ``plots`` from its stage results and scores."""
     plots.mkdir(exist_ok=True)
     meas, ep = radio.meas, scores.epochs
@@ -387,19 +464,22 @@ def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=No
                          fusion.gate_log, dof=int(scores.metrics["fused"].get("nees_pos_dof", 3)))
     if camera is not None:
         write_preview(camera.frames, plots, indices=camera.preview_positions())
+    if comms is not None:
+        plot_comms(plots, comms.table)
 
 
-def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=None) -> None:
+def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=None,
+                 comms=None) -> None:
     """Write ``report.md`` into run folder ``d`` and, with ``output.plots``, ``plots/*.png``.
 
     Reads the stage results (``radio``: :class:`~isac_sim.pipeline.radio.RadioResult`,
-    ``fusion``, ``camera``) and ``scores`` (:class:`~isac_sim.pipeline.scoring.Scores`);
+    ``fusion``, ``camera``, ``comms``) and ``scores`` (:class:`~isac_sim.pipeline.scoring.Scores`);
     computes no metric of its own.
     """
     plots = bool(scn.output.plots)
     if plots:
         write_plots(d / "plots", world=world, gt=gt, radio=radio, scores=scores, fusion=fusion,
-                    camera=camera)
+                    camera=camera, comms=comms)
     metrics = scores.metrics
     lines = [
         *_header(scn, gt, radio, scores.links),
@@ -412,6 +492,7 @@ def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=
         *_targets_lines(metrics),
         *(_fusion_lines(metrics, plots=plots) if fusion is not None else []),
         *(camera_section(scn, camera, plots=plots) if camera is not None else []),
+        *(comms_section(metrics, plots=plots) if "comms" in metrics else []),
     ]
     if plots:
         lines += ["## Plots", "", "![map](plots/map.png)", "", "![error CDF](plots/error_cdf.png)",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -19,6 +20,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_valid
                       model_validator)
 
 from .camera.names import TEXTURE_NAMES
+from .comms.overhead import check_comms_config
 from .geometry import InputError
 from .radio.numerology import nr_carrier
 from .radio.signal.grid import check_signal_config
@@ -828,6 +830,40 @@ class OutputConfig(Strict):
         return Path(self.cache_dir) if self.cache_dir else Path(self.dir) / ".cache"
 
 
+# --------------------------------------------------------------------------- comms
+class CodebookConfig(Strict):
+    """The base stations' DFT beam codebook (``isac_sim/comms/codebook.py``)."""
+
+    oversampling: tuple[Annotated[int, Field(ge=1, le=16)], Annotated[int, Field(ge=1, le=16)]] \
+        = (1, 1)
+    """DFT oversampling ``[rows, cols]``: ``O`` times as many beams per axis, spaced 1/O."""
+
+
+class CommsConfig(Strict):
+    """Communication KPIs: beam selection by strategy, SNR, spectral efficiency, outage
+    (docs/comms.md). Beam management runs once per radio epoch."""
+
+    strategies: list[Literal["exhaustive", "fused", "radio"]] = \
+        Field(default=["exhaustive", "fused", "radio"], min_length=1)
+    """``exhaustive``: a full codebook sweep at every epoch; ``fused`` / ``radio``: candidates
+    from the fused (filter prior) / last radio-only position estimate and its covariance."""
+    codebook: CodebookConfig = CodebookConfig()
+    subcarriers: Annotated[int, Field(ge=1, le=4096)] = 64
+    """Subcarriers of the grid on which the rate is evaluated (spread evenly over the band)."""
+    ssb_symbols: Annotated[int, Field(ge=1, le=14)] = 4
+    """OFDM symbols one swept beam costs (an SS/PBCH block: 4, TS 38.211 §7.4.3.1)."""
+    period_s: PosFloat | None = None
+    """Beam-management period [s]; default one radio epoch (``1 / radio.rate_hz``)."""
+    confidence: Annotated[float, Field(gt=0, lt=1)] = 0.95
+    """Probability of the position confidence region whose sigma points pick the candidates."""
+    max_candidates: Annotated[int, Field(ge=1, le=64)] = 7
+    """At most this many candidate beams per base station for the position-aided strategies."""
+    shannon_attenuation: Annotated[float, Field(gt=0, le=1)] = 0.6
+    """``α`` of the attenuated Shannon link abstraction (TR 36.942 A.2: 0.6, LTE downlink)."""
+    beam_failure_recovery: bool = True
+    """A position-aided strategy whose best candidate fits no MCS sweeps the whole codebook."""
+
+
 class Scenario(Strict):
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")
     seed: Annotated[int, Field(ge=0)] = 0
@@ -841,7 +877,19 @@ class Scenario(Strict):
     """Visual odometry; None (the default): no VO, fusion runs radio + constant velocity."""
     fusion: FusionConfig = FusionConfig()
     """The VO + radio EKF; ``fusion.enabled: false`` skips it."""
+    comms: CommsConfig | None = None
+    """Communication KPIs (beam selection, rate); None (the default): not evaluated."""
     output: OutputConfig = OutputConfig()
+
+    @model_validator(mode="after")
+    def _comms(self):
+        if self.comms is None:
+            return self
+        if "fused" in self.comms.strategies and not self.fusion.enabled:
+            raise ValueError("comms.strategies: 'fused' needs the fused estimate, but "
+                             "fusion.enabled is false (fix: drop 'fused' or enable fusion)")
+        check_comms_config(self.comms, self.radio)   # raises ValueError("... (fix: ...)")
+        return self
 
     def digest(self, *sections: str) -> str:
         """Return a short hash of the given top-level sections (all when none given)."""
@@ -896,6 +944,9 @@ def _input_error(err: ValidationError, source: str) -> InputError:
         fix = fix.rstrip(")")
     if e["type"] == "extra_forbidden":
         msg = "unknown key"
+    named = re.match(r"([a-z_][a-z0-9_.]*): (.*)", msg, re.S) if not e["loc"] else None
+    if named:   # a check across sections names its key first: that is the field
+        field, msg = named.group(1), named.group(2)
     more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
     return InputError(f"{source}: {field}", msg + more, fix)
 

@@ -55,6 +55,13 @@ BAD = {
                                      "radio.measurement.signal.false_alarm_prob"),
     "unknown geometric receiver": ({"radio.measurement.geometric.receiver": "genie"},
                                    "radio.measurement.geometric.receiver"),
+    "comms on more subcarriers than the grid": ({"comms": {"subcarriers": 2048}},
+                                                "comms.subcarriers"),
+    "a beam sweep longer than its period": ({"comms": {"codebook": {"oversampling": [16, 16]},
+                                                       "period_s": 0.005}},
+                                            "comms.codebook.oversampling"),
+    "fused beams without fusion": ({"comms": {"strategies": ["fused"]},
+                                    "fusion": {"enabled": False}}, "comms.strategies"),
 }
 
 

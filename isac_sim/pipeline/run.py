@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ..scenario import Scenario
 from .camera import camera_stage
+from .comms import comms_stage
 from .context import RunContext, build_context, run_id
 from .fusion import fusion_stage
 from .radio import radio_stage
@@ -46,10 +47,11 @@ def run_scenario(scn: Scenario, *, out: str | Path | None = None, progress: bool
     camera = camera_stage(ctx)
     vo = vo_stage(ctx, camera)
     fused = fusion_stage(ctx, radio, vo)
-    scores = score(ctx, radio, vo, fused)
+    comms = comms_stage(ctx, radio, fused)
+    scores = score(ctx, radio, vo, fused, comms)
     _log_scores(ctx, scores)
 
-    write_run_folder(run_dir, ctx, radio, scores, fused, camera, t_start=t_start)
+    write_run_folder(run_dir, ctx, radio, scores, fused, camera, comms, t_start=t_start)
     return RunResult(run_dir=run_dir, metrics=scores.metrics, timings=ctx.timings)
 
 
@@ -69,3 +71,9 @@ def _log_scores(ctx: RunContext, scores: Scores) -> None:
         ctx.log(f"fusion ({f['mode']}): ATE {f['ate_rmse_m']:.2f} m, p90 {f['p90_m']:.2f} m; "
                 f"gate NLOS precision {_pct(g.get('precision'))}, recall "
                 f"{_pct(g.get('recall'))} ({ctx.timings['fusion_s']:.1f} s)")
+    if "comms" in m:
+        c = m["comms"]
+        ctx.log("comms: " + "; ".join(
+            f"{name} {c[name]['mean_effective_se_bps_hz']:.2f} bit/s/Hz, outage "
+            f"{_pct(c[name]['outage'])}, overhead {_pct(c[name]['training_overhead'])}"
+            for name in c["strategies"]) + f" ({ctx.timings['comms_s']:.1f} s)")

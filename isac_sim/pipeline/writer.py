@@ -6,6 +6,7 @@ Layout (the contract sweeps and reports read)::
     ground_truth.{kitti,tum}      radio / vo / fused / smoothed .{kitti,tum} where they have a pose
     radio_measurements.parquet    one row per (epoch, base station), with the PEB and fix flags
     gate_log.parquet              one row per gate decision of the filter (when it ran)
+    comms.parquet                 one row per (epoch, beam strategy) (with ``comms``)
     metrics.json                  one block per estimator (``Scores.metrics``)
     report.md, plots/*.png        the report (figures only with ``output.plots``)
     timings.json                  wall time per stage [s] and the cache hits
@@ -31,6 +32,7 @@ from ..radio.measure import measurements_frame
 from ..report import write_report
 from ..scenario import resolved_yaml
 from .camera import CameraResult
+from .comms import CommsResult
 from .context import RunContext
 from .fusion import FusionResult
 from .radio import RadioResult
@@ -71,7 +73,8 @@ def replace_dir(tmp: Path, final: Path) -> None:
 
 
 def write_run_files(d: Path, ctx: RunContext, radio: RadioResult, scores: Scores,
-                    fusion: FusionResult | None, camera: CameraResult | None) -> None:
+                    fusion: FusionResult | None, camera: CameraResult | None,
+                    comms: CommsResult | None = None) -> None:
     """Write the run's files (all but ``timings.json``) into folder ``d``."""
     scn = ctx.scenario
     (d / "scenario.yaml").write_text(resolved_yaml(scn, extra=provenance()))
@@ -85,14 +88,16 @@ def write_run_files(d: Path, ctx: RunContext, radio: RadioResult, scores: Scores
     frame.to_parquet(d / "radio_measurements.parquet", index=False)
     if fusion is not None:
         fusion.gate_log.to_parquet(d / "gate_log.parquet", index=False)
+    if comms is not None:
+        comms.table.to_parquet(d / "comms.parquet", index=False)
     (d / "metrics.json").write_text(json.dumps(scores.metrics, indent=2, sort_keys=True) + "\n")
     write_report(d, scn=scn, world=ctx.world, gt=ctx.gt, radio=radio, scores=scores,
-                 fusion=fusion, camera=camera)
+                 fusion=fusion, camera=camera, comms=comms)
 
 
 def write_run_folder(run_dir: Path, ctx: RunContext, radio: RadioResult, scores: Scores,
-                     fusion: FusionResult | None, camera: CameraResult | None, *,
-                     t_start: float) -> None:
+                     fusion: FusionResult | None, camera: CameraResult | None,
+                     comms: CommsResult | None = None, *, t_start: float) -> None:
     """Write the run folder ``run_dir`` atomically, with ``timings.json`` (``total_s`` from
     ``t_start``, a :func:`time.perf_counter` reading)."""
     parent = run_dir.resolve().parent
@@ -100,7 +105,7 @@ def write_run_folder(run_dir: Path, ctx: RunContext, radio: RadioResult, scores:
     tmp = Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.tmp-", dir=parent))
     try:
         with ctx.timed("write_s"):
-            write_run_files(tmp, ctx, radio, scores, fusion, camera)
+            write_run_files(tmp, ctx, radio, scores, fusion, camera, comms)
         ctx.timings["total_s"] = time.perf_counter() - t_start
         ts = radio.trace_stats
         (tmp / "timings.json").write_text(json.dumps(

@@ -142,8 +142,9 @@ def element_positions_m(arr, wavelength_m: float, R: np.ndarray) -> np.ndarray:
     y = d * jj.ravel() - (arr.cols - 1) * d / 2
     z = -d * ii.ravel() + (arr.rows - 1) * d / 2
     local = np.stack([np.zeros_like(y), y, z], -1) * wavelength_m
-    # Sionna orders elements column-first with the pattern/polarisation dimension fused in;
-    # with one polarisation the order is its meshgrid order, which we reproduce.
+    # Row by row (m = i·cols + j); Sionna's PlanarArray goes column by column (m = j·rows + i,
+    # isac_sim.comms.codebook.element_coords). Element 0, the only one compared with Sionna's
+    # coefficients here, is the same in both.
     return local @ R.T
 
 

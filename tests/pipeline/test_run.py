@@ -19,7 +19,7 @@ def two_runs(tmp_path_factory):
     # every epoch of this street has one LOS link, which integrity monitoring cannot vouch for
     # (no fix at all): radio-only is scored here as the plain least-squares positioning
     scn = load_scenario("scenes/smoke.yaml", [f"output.dir={d}", f"output.cache_dir={d / 'cache'}",
-                                              "positioning.integrity=false"])
+                                              "positioning.integrity=false", "comms={}"])
     lines: list[str] = []
     a = run_scenario(scn, out=d / "a", progress=False, log=lambda *x: lines.append(" ".join(x)))
     b = run_scenario(scn, out=d / "b", progress=False, log=lambda *a: None)
@@ -58,7 +58,7 @@ def test_run_folder_contract(two_runs):
 def test_same_scenario_and_seed_give_identical_metrics(two_runs):
     _, a, b, _ = two_runs
     for f in ("metrics.json", "radio_measurements.parquet", "gate_log.parquet", "fused.tum",
-              "vo.kitti"):
+              "vo.kitti", "comms.parquet"):
         assert (a.run_dir / f).read_bytes() == (b.run_dir / f).read_bytes(), f
     tb = json.loads((b.run_dir / "timings.json").read_text())
     # the second run re-used the trace, the frames and the VO result
@@ -191,3 +191,40 @@ def test_a_registered_measurement_model_is_chosen_from_the_scenario(tmp_path):
     finally:
         mm._REGISTRY.clear()
         mm._REGISTRY.update(saved)
+
+
+def test_comms_block_files_and_no_strategy_beats_the_sweep(two_runs):
+    """In the city every position-aided choice is one of the swept beams: its (wideband) SNR is
+    never above the exhaustive sweep's (its rate can be, on a frequency-selective channel: the
+    sweep maximises the received power); the block, table and report section are there."""
+    scn, a, _, lines = two_runs
+    d = a.run_dir
+    m = json.loads((d / "metrics.json").read_text())["comms"]
+    assert m["strategies"] == ["exhaustive", "fused", "radio"]
+    for name in m["strategies"]:
+        for key in ("mean_se_bps_hz", "outage", "training_overhead", "mean_nr_se_bps_hz",
+                    "mean_effective_se_bps_hz", "median_snr_db", "beam_agreement"):
+            assert key in m[name], (name, key)
+        assert 0 <= m[name]["outage"] <= 1 and 0 <= m[name]["training_overhead"] < 1
+    t = pd.read_parquet(d / "comms.parquet")
+    E = len(read_trajectory(d / "ground_truth.tum"))
+    assert len(t) == 3 * E
+    ex = t[t.strategy == "exhaustive"].set_index("epoch")
+    for name in ("fused", "radio"):
+        s = t[t.strategy == name].set_index("epoch")
+        assert (s.snr_db <= ex.snr_db.loc[s.index] + 1e-9).all(), name
+        # the same beam as the sweep gives exactly the sweep's link
+        same = s.same_as_exhaustive.to_numpy()
+        np.testing.assert_array_equal(s.snr_db[same], ex.snr_db.loc[s.index][same])
+    # the full sweep costs the codebook's share of the air time
+    assert m["exhaustive"]["training_overhead"] == pytest.approx(
+        max(m["full_sweep_overhead"].values()))
+    assert m["exhaustive"]["mean_beams_swept"] == max(m["codebook_size"].values())
+    # position-aided strategies sweep fewer beams; on this LOS street the fused one is close
+    assert m["fused"]["mean_beams_swept"] < m["exhaustive"]["mean_beams_swept"]
+    assert m["fused"]["beam_agreement"] > 0.5
+    assert m["fused"]["pos_err_p50_m"] < 2.0
+    rep = (d / "report.md").read_text()
+    assert "## Communication" in rep and (d / "plots" / "comms_rate_cdf.png").is_file()
+    assert (d / "plots" / "comms_rate_vs_error.png").is_file()
+    assert any(line.startswith("comms: exhaustive") for line in lines)
