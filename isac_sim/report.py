@@ -299,7 +299,8 @@ def _table_blocks(metrics: dict) -> dict:
     only the common keys (their extras have their own section), ``gating`` is left out."""
     out = {}
     for name, m in metrics.items():
-        if name in ("gating", "conditions", "targets_3gpp", "comms") or not isinstance(m, dict):
+        if (name in ("gating", "conditions", "targets_3gpp", "comms", "sensing")
+                or not isinstance(m, dict)):
             continue
         out[name] = m if name == "radio" else {k: v for k, v in m.items() if k in METRIC_KEYS}
     return out
@@ -406,6 +407,82 @@ def comms_section(metrics: dict, *, plots: bool) -> list[str]:
     return lines
 
 
+def plot_sensing(plots: Path, world, radio, sensing) -> None:
+    """Write ``sensing_rd_map.png`` (the strongest detection's range-Doppler map) and
+    ``sensing_tracks.png`` (truth routes, detections and confirmed tracks over the city plan)."""
+    plt = plot_backend()
+    rd = sensing.rd_map
+    if rd is not None:
+        P = rd["power_db"]
+        n_r, n_d = P.shape
+        keep = max(int(np.argmax(P.max(axis=1))) * 2, 64)
+        v = (np.arange(n_d) - n_d // 2) * rd["velocity_bin_mps"]
+        fig, ax = plt.subplots(figsize=(6, 4))
+        im = ax.imshow(P[:keep].T, origin="lower", aspect="auto", cmap="viridis",
+                       extent=[0, keep * rd["range_bin_m"], v[0], v[-1]],
+                       vmin=float(np.median(P)), vmax=float(P.max()))
+        ax.set_xlabel("range [m] (half the path length)")
+        ax.set_ylabel("radial velocity [m/s] (λ·Doppler/2)")
+        ax.set_title(f"range-Doppler map, {rd['radar']} at {rd['t_s']:.1f} s (clutter removed)")
+        fig.colorbar(im, ax=ax, label="power / noise [dB]")
+        fig.tight_layout()
+        fig.savefig(plots / "sensing_rd_map.png", dpi=120)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 6))
+    tr = sensing.targets
+    for name, rows in tr.groupby("target", sort=False):
+        style = "-" if rows.kind.iloc[0] == "moving" else "s"
+        ax.plot(rows.x_m, rows.y_m, style, color="0.5", lw=1, ms=4)
+    det = sensing.detections
+    for lab, col in (("target", "tab:blue"), ("multipath", "tab:orange"), ("false", "tab:red")):
+        d = det[det.label == lab]
+        ax.plot(d.x_m, d.y_m, ".", ms=3, color=col, label=f"detections: {lab} ({len(d)})")
+    for tid, rows in sensing.tracks.groupby("track", sort=False):
+        ax.plot(rows.x_m, rows.y_m, "-", color="tab:green", lw=1.5)
+    ax.plot([], [], "-", color="tab:green", label="confirmed tracks")
+    ax.plot([], [], "-", color="0.5", label="traffic truth")
+    draw_base_stations(ax, radio.table.bs_names, radio.table.bs_pos_m, radio.table.bs_rot,
+                       color="k")
+    set_plan_axes(ax, world)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(plots / "sensing_tracks.png", dpi=120)
+    plt.close(fig)
+
+
+def sensing_section(metrics: dict, *, plots: bool) -> list[str]:
+    """The report's ``## Sensing`` lines from the ``sensing`` block of ``metrics``."""
+    s = metrics["sensing"]
+
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    lines = [
+        "## Sensing", "",
+        f"{s['mode'].capitalize()} OFDM radar at {', '.join(s['radars'])}: {s['frames']} frames, "
+        f"range bin {s['range_bin_m']:.3g} m (unambiguous {s['max_range_m']:.0f} m), velocity bin "
+        f"{s['velocity_bin_mps']:.3g} m/s (±{s['max_velocity_mps']:.1f} m/s); targets: "
+        f"{s['vehicles']} moving and {s['parked']} parked cars (TR 38.901 §7.9 RCS, Sionna's RCS "
+        "solver); CA-CFAR at P_fa "
+        f"{s['false_alarm_prob']:.0e} per cell and beam; tracks: Stone Soup GNN (docs/sensing.md).",
+        "",
+        "| detection probability (moving) | all targets | false-alarm rate | range RMSE [m] "
+        "(bound) | velocity RMSE [m/s] (bound) | OSPA [m] | OSPA all moving [m] | track breaks |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| {_num(s['detection_probability'], pct=True)} | "
+        f"{_num(s['detection_probability_all'], pct=True)} | {s['false_alarm_rate']:.1e} | "
+        f"{f(s['range_rmse_m'], '.3f')} ({f(s['range_crlb_m'], '.3f')}) | "
+        f"{f(s['velocity_rmse_mps'], '.3f')} ({f(s['velocity_crlb_mps'], '.3f')}) | "
+        f"{f(s['ospa_mean_m'], '.2f')} | {f(s['ospa_all_mean_m'], '.2f')} | {s['track_breaks']} |",
+        "",
+        f"Detections: {s['num_detections']} ({s['target_detections']} direct echoes, "
+        f"{s['multipath_detections']} via a reflection, {s['false_detections']} false).", ""]
+    if plots:
+        lines += ["![range-Doppler map](plots/sensing_rd_map.png)", "",
+                  "![tracks over the city](plots/sensing_tracks.png)", ""]
+    return lines
+
+
 def _targets_lines(metrics: dict) -> list[str]:
     """The 3GPP section: horizontal / vertical percentiles and the targets each estimate meets
     (``metrics["targets_3gpp"]``, computed by the scoring)."""
@@ -448,7 +525,7 @@ def _header(scn, gt, radio, links) -> list[str]:
 
 
 def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=None,
-                comms=None) -> None:
+                comms=None, sensing=None) -> None:
     """Write the run's figures into folder ``plots`` from its stage results and scores."""
     plots.mkdir(exist_ok=True)
     meas, ep = radio.meas, scores.epochs
@@ -466,10 +543,12 @@ def write_plots(plots: Path, *, world, gt, radio, scores, fusion=None, camera=No
         write_preview(camera.frames, plots, indices=camera.preview_positions())
     if comms is not None:
         plot_comms(plots, comms.table)
+    if sensing is not None:
+        plot_sensing(plots, world, radio, sensing)
 
 
 def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=None,
-                 comms=None) -> None:
+                 comms=None, sensing=None) -> None:
     """Write ``report.md`` into run folder ``d`` and, with ``output.plots``, ``plots/*.png``.
 
     Reads the stage results (``radio``: :class:`~isac_sim.pipeline.radio.RadioResult`,
@@ -479,7 +558,7 @@ def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=
     plots = bool(scn.output.plots)
     if plots:
         write_plots(d / "plots", world=world, gt=gt, radio=radio, scores=scores, fusion=fusion,
-                    camera=camera, comms=comms)
+                    camera=camera, comms=comms, sensing=sensing)
     metrics = scores.metrics
     lines = [
         *_header(scn, gt, radio, scores.links),
@@ -493,6 +572,7 @@ def write_report(d: Path, *, scn, world, gt, radio, scores, fusion=None, camera=
         *(_fusion_lines(metrics, plots=plots) if fusion is not None else []),
         *(camera_section(scn, camera, plots=plots) if camera is not None else []),
         *(comms_section(metrics, plots=plots) if "comms" in metrics else []),
+        *(sensing_section(metrics, plots=plots) if "sensing" in metrics else []),
     ]
     if plots:
         lines += ["## Plots", "", "![map](plots/map.png)", "", "![error CDF](plots/error_cdf.png)",

@@ -21,6 +21,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_valid
 
 from .camera.names import TEXTURE_NAMES
 from .comms.overhead import check_comms_config
+from .sensing.cfar import check_window
 from .geometry import InputError
 from .radio.numerology import nr_carrier
 from .radio.signal.grid import check_signal_config
@@ -830,6 +831,82 @@ class OutputConfig(Strict):
         return Path(self.cache_dir) if self.cache_dir else Path(self.dir) / ".cache"
 
 
+# --------------------------------------------------------------------------- traffic, sensing
+class TrafficConfig(Strict):
+    """Other vehicles in a procedural scene (``isac_sim/traffic.py``): ``vehicles`` cars driving
+    the street graph, ``parked`` at the kerbs; their truth is ``targets.parquet``."""
+
+    vehicles: Annotated[int, Field(ge=0, le=200)] = 6
+    parked: Annotated[int, Field(ge=0, le=200)] = 4
+    speed_mps: tuple[PosFloat, PosFloat] = (5.0, 12.0)
+    """Each moving car's speed is drawn uniformly from this range [m/s]."""
+    lane_offset_m: float = 3.5
+    size_m: tuple[PosFloat, PosFloat, PosFloat] = (5.0, 2.0, 1.6)
+    """Length, width, height [m] (TR 38.901 §7.9: the passenger vehicle of TR 37.885, type 2)."""
+    object_type: Literal["vehicle-single-sp", "vehicle-multi-sp"] = "vehicle-single-sp"
+    """TR 38.901 §7.9.2 sensing-target RCS model of the radio (Sionna's TR38901SensingTarget)."""
+
+    @model_validator(mode="after")
+    def _speeds(self):
+        if self.speed_mps[0] > self.speed_mps[1]:
+            raise ValueError("speed_mps: the lower bound is above the upper one (fix: give "
+                             "[low, high])")
+        return self
+
+
+class CfarConfig(Strict):
+    """CA-CFAR window (``isac_sim/sensing/cfar.py``): cells on each side, ``[range, Doppler]``."""
+
+    guard: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]] = (2, 2)
+    train: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]] = (8, 4)
+
+
+class TrackerConfig(Strict):
+    """Multi-target tracking of the radar detections with Stone Soup (global nearest neighbour
+    assignment, constant-velocity Kalman filter; ``isac_sim/sensing/tracking.py``)."""
+
+    process_noise_m2_s3: PosFloat = 1.0
+    """Acceleration noise density of the constant-velocity model per axis [m²/s³]."""
+    gate_probability: Annotated[float, Field(gt=0, lt=1)] = 0.999
+    confirm_hits: Annotated[int, Field(ge=1, le=20)] = 3
+    """Detections a tentative track needs to be confirmed."""
+    delete_after_misses: Annotated[int, Field(ge=1, le=100)] = 3
+    """A track is deleted after this many frames without a detection."""
+
+
+class SensingConfig(Strict):
+    """Radar at the base stations on their own OFDM signal (``isac_sim/sensing/``, docs/sensing.md):
+    echoes of the traffic from Sionna's RCS solver, static clutter from the path solver,
+    range-Doppler maps, CA-CFAR, estimates with their bounds, tracking."""
+
+    mode: Literal["monostatic", "bistatic"] = "monostatic"
+    """``monostatic``: each radar base station receives its own echoes (full duplex, its
+    self-interference assumed cancelled); ``bistatic``: ``pairs`` of transmitter and receiver."""
+    base_stations: list[str] | None = None
+    """Monostatic radars by name; default every base station."""
+    pairs: list[tuple[str, str]] = []
+    """Bistatic ``[transmitter, receiver]`` base-station names."""
+    rate_hz: Annotated[float, Field(gt=0, le=100)] = 2.0
+    """Radar frames per second."""
+    symbols: Annotated[int, Field(ge=2, le=4096)] = 64
+    """OFDM symbols of a frame (slow time)."""
+    symbol_interval_s: PosFloat = 1.0e-4
+    """Time between the frame's sensing symbols [s] (sets the Doppler resolution and span)."""
+    false_alarm_prob: Annotated[float, Field(gt=0, lt=1)] = 1.0e-6
+    """CFAR false-alarm probability per cell and beam."""
+    cfar: CfarConfig = CfarConfig()
+    static_clutter: bool = True
+    """Add the static scene's echoes (path solver); removed, with targets at rest, by the
+    zero-Doppler clutter filter."""
+    clutter_removal: bool = True
+    max_depth: Annotated[int, Field(ge=1, le=4)] = 1
+    """RCS solver depth: 1, both legs unobstructed; 2 adds one reflection on either leg."""
+    samples_per_sp: Annotated[int, Field(ge=1000, le=10**8)] = 100_000
+    tracker: TrackerConfig = TrackerConfig()
+    ospa_cutoff_m: PosFloat = 10.0
+    """OSPA cut-off c [m] (order p = 1)."""
+
+
 # --------------------------------------------------------------------------- comms
 class CodebookConfig(Strict):
     """The base stations' DFT beam codebook (``isac_sim/comms/codebook.py``)."""
@@ -879,6 +956,10 @@ class Scenario(Strict):
     """The VO + radio EKF; ``fusion.enabled: false`` skips it."""
     comms: CommsConfig | None = None
     """Communication KPIs (beam selection, rate); None (the default): not evaluated."""
+    traffic: TrafficConfig | None = None
+    """Other vehicles (radar targets); None (the default): an empty street."""
+    sensing: SensingConfig | None = None
+    """Radar at the base stations; None (the default): no sensing."""
     output: OutputConfig = OutputConfig()
 
     @model_validator(mode="after")
@@ -889,6 +970,51 @@ class Scenario(Strict):
             raise ValueError("comms.strategies: 'fused' needs the fused estimate, but "
                              "fusion.enabled is false (fix: drop 'fused' or enable fusion)")
         check_comms_config(self.comms, self.radio)   # raises ValueError("... (fix: ...)")
+        return self
+
+    @model_validator(mode="after")
+    def _traffic(self):
+        tr = self.traffic
+        if tr is None:
+            return self
+        if not isinstance(self.scene, ProceduralScene):
+            raise ValueError("traffic: vehicles drive the street graph of a procedural scene "
+                             "(fix: use scene.kind: procedural, or drop the traffic section)")
+        half = self.scene.street_width_m / 2
+        if abs(tr.lane_offset_m) + tr.size_m[1] / 2 > half:
+            raise ValueError(f"traffic.lane_offset_m: cars {tr.size_m[1]:g} m wide driving "
+                             f"{abs(tr.lane_offset_m):g} m from the centre line leave the "
+                             f"{self.scene.street_width_m:g} m street and enter the buildings "
+                             f"(fix: use at most {half - tr.size_m[1] / 2:g} m)")
+        return self
+
+    @model_validator(mode="after")
+    def _sensing(self):
+        sen = self.sensing
+        if sen is None:
+            return self
+        if self.traffic is None:
+            raise ValueError("sensing: there are no targets to sense (fix: add a traffic "
+                             "section, e.g. traffic: {vehicles: 6})")
+        names = [b.name for b in self.radio.base_stations]
+        if sen.mode == "monostatic":
+            for n in sen.base_stations or []:
+                if n not in names:
+                    raise ValueError(f"sensing.base_stations: {n!r} is not a base station "
+                                     f"(fix: use one of {names})")
+        else:
+            if not sen.pairs:
+                raise ValueError("sensing.pairs: bistatic sensing needs [transmitter, receiver] "
+                                 "pairs (fix: e.g. pairs: [[" + ", ".join(names[:2]) + "]])")
+            for tx, rx in sen.pairs:
+                for n in (tx, rx):
+                    if n not in names:
+                        raise ValueError(f"sensing.pairs: {n!r} is not a base station (fix: "
+                                         f"use names of radio.base_stations: {names})")
+                if tx == rx:
+                    raise ValueError(f"sensing.pairs: [{tx}, {rx}] is monostatic (fix: use "
+                                     "mode: monostatic, or two different base stations)")
+        check_window((self.radio.num_subcarriers, sen.symbols), sen.cfar.guard, sen.cfar.train)
         return self
 
     def digest(self, *sections: str) -> str:

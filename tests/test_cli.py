@@ -62,6 +62,14 @@ BAD = {
                                             "comms.codebook.oversampling"),
     "fused beams without fusion": ({"comms": {"strategies": ["fused"]},
                                     "fusion": {"enabled": False}}, "comms.strategies"),
+    "sensing without targets": ({"sensing": {}}, "sensing"),
+    "a CFAR window larger than the map": ({"traffic": {}, "sensing": {"cfar": {"guard": [2, 40]}}},
+                                          "sensing.cfar.guard"),
+    "a bistatic pair naming an unknown base station": (
+        {"traffic": {}, "sensing": {"mode": "bistatic", "pairs": [["gnb-a", "gnb-z"]]}},
+        "sensing.pairs"),
+    "cars driving inside the buildings": ({"traffic": {"lane_offset_m": 9.0}},
+                                          "traffic.lane_offset_m"),
 }
 
 

@@ -28,7 +28,7 @@ from ..world import World, build_world
 
 #: Fixed generator indices: adding a stage later must not shift the random numbers of existing ones.
 STAGES = {"world": 0, "trajectory": 1, "radio": 2, "positioning": 3, "camera": 4, "vo": 5,
-          "fusion": 6}
+          "fusion": 6, "traffic": 7, "sensing": 8}
 
 Log = Callable[..., None]
 

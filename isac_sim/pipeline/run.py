@@ -16,6 +16,7 @@ from .comms import comms_stage
 from .context import RunContext, build_context, run_id
 from .fusion import fusion_stage
 from .radio import radio_stage
+from .sensing import sensing_stage
 from .scoring import Scores, score
 from .vo import vo_stage
 from .writer import write_run_folder
@@ -48,10 +49,11 @@ def run_scenario(scn: Scenario, *, out: str | Path | None = None, progress: bool
     vo = vo_stage(ctx, camera)
     fused = fusion_stage(ctx, radio, vo)
     comms = comms_stage(ctx, radio, fused)
-    scores = score(ctx, radio, vo, fused, comms)
+    sensing = sensing_stage(ctx, radio)
+    scores = score(ctx, radio, vo, fused, comms, sensing)
     _log_scores(ctx, scores)
 
-    write_run_folder(run_dir, ctx, radio, scores, fused, camera, comms, t_start=t_start)
+    write_run_folder(run_dir, ctx, radio, scores, fused, camera, comms, sensing, t_start=t_start)
     return RunResult(run_dir=run_dir, metrics=scores.metrics, timings=ctx.timings)
 
 
@@ -77,3 +79,9 @@ def _log_scores(ctx: RunContext, scores: Scores) -> None:
             f"{name} {c[name]['mean_effective_se_bps_hz']:.2f} bit/s/Hz, outage "
             f"{_pct(c[name]['outage'])}, overhead {_pct(c[name]['training_overhead'])}"
             for name in c["strategies"]) + f" ({ctx.timings['comms_s']:.1f} s)")
+    if "sensing" in m:
+        s = m["sensing"]
+        ctx.log(f"sensing ({s['mode']}, {len(s['radars'])} radars, {s['frames']} frames): "
+                f"detection probability {_pct(s['detection_probability'])}, false-alarm rate "
+                f"{s['false_alarm_rate']:.1e}, OSPA {s['ospa_mean_m']:.2f} m "
+                f"({ctx.timings['sensing_s']:.1f} s)")

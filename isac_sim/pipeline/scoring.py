@@ -27,6 +27,7 @@ from scipy.spatial.transform import Rotation
 from fusion import FilterResult, VOIncrements, consistency_summary, nees, nlos_rejection_scores
 
 from ..comms.kpi import comms_scores
+from ..sensing.kpi import sensing_scores
 from ..geometry import InputError, Trajectory, se3_inv
 from ..metrics import METRIC_KEYS, compare, json_safe, position_errors, position_errors_hv
 from ..targets import targets_met
@@ -35,6 +36,7 @@ from .comms import CommsResult
 from .context import RunContext
 from .fusion import FusionResult
 from .radio import RadioResult
+from .sensing import SensingResult
 from .vo import VOStageResult
 
 
@@ -349,9 +351,10 @@ def _fusion_blocks(ctx: RunContext, fz: FusionResult, vo: VOStageResult | None,
 
 
 def score(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None,
-          fz: FusionResult | None, comms: CommsResult | None = None) -> Scores:
+          fz: FusionResult | None, comms: CommsResult | None = None,
+          sensing: SensingResult | None = None) -> Scores:
     """Return the :class:`Scores` of a run's stage results against its ground truth (and the
-    ``comms`` block when the comms stage ran)."""
+    ``comms`` / ``sensing`` blocks when those stages ran)."""
     gt = ctx.gt
     metrics = {"radio": _radio_block(gt, radio)}
     estimates = {"radio": radio.estimate}
@@ -378,6 +381,8 @@ def score(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None,
                                if name in metrics}
     if comms is not None:
         metrics["comms"] = comms_scores(comms.table, comms.info)
+    if sensing is not None:
+        metrics["sensing"] = sensing_scores(sensing)
     return Scores(metrics=json_safe(metrics), estimates=estimates, errors=errors, epochs=epochs,
                   links=LinkCounts.of(radio.meas, radio.fixes), fused_nees_pos=nees_pos,
                   fused_nees_t_s=nees_t, errors_h={k: v[0] for k, v in hv.items()},

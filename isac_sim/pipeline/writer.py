@@ -7,6 +7,9 @@ Layout (the contract sweeps and reports read)::
     radio_measurements.parquet    one row per (epoch, base station), with the PEB and fix flags
     gate_log.parquet              one row per gate decision of the filter (when it ran)
     comms.parquet                 one row per (epoch, beam strategy) (with ``comms``)
+    targets.parquet               the traffic's truth at the radar frames (with ``sensing``)
+    detections.parquet            one row per radar detection, labelled against the truth
+    tracks.parquet, ospa.parquet  the confirmed tracks per frame, OSPA per frame
     metrics.json                  one block per estimator (``Scores.metrics``)
     report.md, plots/*.png        the report (figures only with ``output.plots``)
     timings.json                  wall time per stage [s] and the cache hits
@@ -36,6 +39,7 @@ from .comms import CommsResult
 from .context import RunContext
 from .fusion import FusionResult
 from .radio import RadioResult
+from .sensing import SensingResult
 from .scoring import Scores
 
 
@@ -74,7 +78,8 @@ def replace_dir(tmp: Path, final: Path) -> None:
 
 def write_run_files(d: Path, ctx: RunContext, radio: RadioResult, scores: Scores,
                     fusion: FusionResult | None, camera: CameraResult | None,
-                    comms: CommsResult | None = None) -> None:
+                    comms: CommsResult | None = None,
+                    sensing: SensingResult | None = None) -> None:
     """Write the run's files (all but ``timings.json``) into folder ``d``."""
     scn = ctx.scenario
     (d / "scenario.yaml").write_text(resolved_yaml(scn, extra=provenance()))
@@ -90,14 +95,20 @@ def write_run_files(d: Path, ctx: RunContext, radio: RadioResult, scores: Scores
         fusion.gate_log.to_parquet(d / "gate_log.parquet", index=False)
     if comms is not None:
         comms.table.to_parquet(d / "comms.parquet", index=False)
+    if sensing is not None:
+        sensing.targets.to_parquet(d / "targets.parquet", index=False)
+        sensing.detections.to_parquet(d / "detections.parquet", index=False)
+        sensing.tracks.to_parquet(d / "tracks.parquet", index=False)
+        sensing.ospa.to_parquet(d / "ospa.parquet", index=False)
     (d / "metrics.json").write_text(json.dumps(scores.metrics, indent=2, sort_keys=True) + "\n")
     write_report(d, scn=scn, world=ctx.world, gt=ctx.gt, radio=radio, scores=scores,
-                 fusion=fusion, camera=camera, comms=comms)
+                 fusion=fusion, camera=camera, comms=comms, sensing=sensing)
 
 
 def write_run_folder(run_dir: Path, ctx: RunContext, radio: RadioResult, scores: Scores,
                      fusion: FusionResult | None, camera: CameraResult | None,
-                     comms: CommsResult | None = None, *, t_start: float) -> None:
+                     comms: CommsResult | None = None, sensing: SensingResult | None = None,
+                     *, t_start: float) -> None:
     """Write the run folder ``run_dir`` atomically, with ``timings.json`` (``total_s`` from
     ``t_start``, a :func:`time.perf_counter` reading)."""
     parent = run_dir.resolve().parent
@@ -105,7 +116,7 @@ def write_run_folder(run_dir: Path, ctx: RunContext, radio: RadioResult, scores:
     tmp = Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.tmp-", dir=parent))
     try:
         with ctx.timed("write_s"):
-            write_run_files(tmp, ctx, radio, scores, fusion, camera, comms)
+            write_run_files(tmp, ctx, radio, scores, fusion, camera, comms, sensing)
         ctx.timings["total_s"] = time.perf_counter() - t_start
         ts = radio.trace_stats
         (tmp / "timings.json").write_text(json.dumps(
