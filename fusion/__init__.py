@@ -22,7 +22,8 @@ from .recovery import Anchor
 from .errors import (FusionInputError, InconsistentRatesError, NoOverlapError,
                      NotPositiveDefiniteError, TrajectoryFileError, UnknownMeasurementError)
 from .gating import GateConfig, GateRecord, nlos_rejection_scores
-from .models import AoA, AoD, MeasurementModel, PositionFix, TDoA, ToA, VOIncrement, make_model
+from .models import (AoA, AoD, Doppler, MeasurementModel, PositionFix, TDoA, ToA, VOIncrement,
+                     make_model)
 from .motion import ProcessNoise, VOIncrements, predict_cv, predict_vo
 from .smoother import rts_arrays, rts_smooth
 from .state import StateLayout, state_residual, wrap_angle
@@ -32,7 +33,7 @@ from .vofile import (camera_to_body, configured_covariance, overlap, poses_to_in
                      read_kitti_poses, read_tum_poses, read_vo_file)
 
 __all__ = [
-    "Anchor", "AoA", "AoD", "FilterConfig", "FilterResult", "FusionEKF", "FusionInputError", "GateConfig",
+    "Anchor", "AoA", "AoD", "Doppler", "FilterConfig", "FilterResult", "FusionEKF", "FusionInputError", "GateConfig",
     "GateRecord", "InconsistentRatesError", "Measurement", "MeasurementModel", "NoOverlapError",
     "NotPositiveDefiniteError", "PositionFix", "ProcessNoise", "StateLayout", "TDoA", "ToA",
     "TrajectoryFileError", "UnknownMeasurementError", "VOIncrement", "VOIncrements",

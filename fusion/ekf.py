@@ -197,7 +197,7 @@ def _redraw_clock(kf: FusionEKF, tdoa: Sequence[Measurement], std_m: float) -> n
 
 
 #: Observables of one radio link (one first path): gated together (:func:`_link_fails`).
-LINK_KINDS = ("toa", "tdoa", "aoa", "aod")
+LINK_KINDS = ("toa", "tdoa", "aoa", "aod", "doppler")
 
 
 def _links(here: list[Measurement]) -> list[list[Measurement]]:
@@ -260,7 +260,7 @@ def link_nlos_posterior(kf: FusionEKF, link: list[Measurement], gate: GateConfig
             e = sum(len(v) for v in ys) - 1
             bias += [0.0]
         else:
-            bias += [gate.nlos_angle_std_rad ** 2] * m.model.dim
+            bias += [_nlos_excess_var(m, gate)] * m.model.dim
     y = np.concatenate(ys)
     H = np.vstack(Hs)
     R = np.zeros((len(y), len(y)))
@@ -322,8 +322,16 @@ def nlos_noise(m: Measurement, q: float, gate: GateConfig) -> np.ndarray | None:
     if q <= 0 or m.model.kind not in LINK_KINDS:
         return None
     s2 = gate.nlos_range_std_m ** 2 if m.model.kind in ("toa", "tdoa") else \
-        gate.nlos_angle_std_rad ** 2
+        _nlos_excess_var(m, gate)
     return np.eye(m.model.dim) * q * s2
+
+
+def _nlos_excess_var(m: Measurement, gate: GateConfig) -> float:
+    """The NLOS excess variance of a link's angle or Doppler row: ``nlos_angle_std_rad²``
+    [rad²], or ``(nlos_velocity_std_mps / λ)²`` [Hz²] for a Doppler shift."""
+    if m.model.kind == "doppler":
+        return (gate.nlos_velocity_std_mps / m.model.lam) ** 2
+    return gate.nlos_angle_std_rad ** 2
 
 
 def _link_fails(kf: FusionEKF, link: list[Measurement], gate: GateConfig) -> bool:

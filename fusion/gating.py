@@ -69,7 +69,10 @@ class GateConfig:
     the line of sight; 3GPP TR 38.901 UMi NLOS delay spreads are tens of nanoseconds,
     ~10-30 m)..."""
     nlos_angle_std_rad: float = 0.3
-    """... and its angles are off by this std [rad] (a reflection arrives from the reflector)."""
+    """... and its angles are off by this std [rad] (a reflection arrives from the reflector)..."""
+    nlos_velocity_std_mps: float = 5.0
+    """... and its Doppler by this std, as a radial velocity [m/s] (a path from the reflector
+    sees another projection of the UE's velocity: up to twice its speed)."""
     nlos_posterior_max: float = 0.1
     """A link with an NLOS prior is accepted when its posterior NLOS probability given its
     innovation is below this: the Bayes decision when taking an NLOS link (a false lock) costs

@@ -239,7 +239,54 @@ class VOIncrement(MeasurementModel):
         return J
 
 
-MODELS = {m.kind: m for m in (ToA, TDoA, AoA, AoD, PositionFix, VOIncrement)}
+class Doppler(MeasurementModel):
+    """Doppler shift [Hz] of a static base station's carrier at the moving UE:
+    ``ν = u·k / λ + cfo``, ``k = (s − p)/‖s − p‖`` the direction from the UE to the base station
+    (moving towards it: positive), ``λ`` the carrier wavelength [m]; ``cfo_index``: where the
+    UE's carrier-frequency-offset state [Hz] sits (None: a locked oscillator). ``std_hz`` [Hz].
+
+    ``u`` is the UE's instantaneous velocity. The state's ``v`` is that of the last VO step, the
+    chord of the step's arc (:func:`fusion.motion.predict_vo`); at the step's end the motion has
+    turned by ``yaw_rate · lag_s`` from it, ``lag_s`` half the step (0 without VO), so
+    ``u = R_z(yaw_rate · lag_s) v``: else a turn is a Doppler error of ``|v|·yaw_rate·lag_s/λ``
+    (60 Hz at 10 m/s in an 8 m bend at 10 Hz VO, 28 GHz), far beyond the measurement's std.
+    """
+
+    kind = "doppler"
+    dim = 1
+
+    def __init__(self, bs_pos_m, wavelength_m: float, std_hz: float, *, source=None,
+                 cfo_index: int | None = None, lag_s: float = 0.0):
+        self.s = np.asarray(bs_pos_m, dtype=float)
+        self.lam = float(wavelength_m)
+        self.cfo_index = cfo_index
+        self.lag = float(lag_s)
+        super().__init__(np.array([[float(std_hz) ** 2]]), source=source)
+
+    def h(self, x):
+        d = self.s - x[POS]
+        k = d / np.linalg.norm(d)
+        u = rot_z(x[YAW_RATE] * self.lag) @ x[VEL]
+        return np.array([u @ k / self.lam
+                         + (x[self.cfo_index] if self.cfo_index is not None else 0.0)])
+
+    def H(self, x):
+        J = np.zeros((1, len(x)))
+        d = self.s - x[POS]
+        r = np.linalg.norm(d)
+        k = d / r
+        Rz = rot_z(x[YAW_RATE] * self.lag)
+        u = Rz @ x[VEL]
+        J[0, VEL] = Rz.T @ k / self.lam
+        J[0, YAW_RATE] = k @ (drot_z(x[YAW_RATE] * self.lag) @ x[VEL]) * self.lag / self.lam
+        # dk/dp = -(I - k k^T) / r
+        J[0, POS] = -(u - k * (k @ u)) / (r * self.lam)
+        if self.cfo_index is not None:
+            J[0, self.cfo_index] = 1.0
+        return J
+
+
+MODELS = {m.kind: m for m in (ToA, TDoA, AoA, AoD, PositionFix, VOIncrement, Doppler)}
 
 
 def make_model(kind: str, /, **kwargs) -> MeasurementModel:

@@ -31,8 +31,10 @@ class ProcessNoise:
       first-order Gauss-Markov process, ``b' = exp(-dt/tau) b + w``,
       ``Var w = sigma^2 (1 - exp(-2 dt/tau))`` (an array calibration error seen from a moving
       UE: constant in the array, but a function of the look direction);
-    - ``toa_bias_std_m`` [m]: the range-bias states' prior stds (one per state, the last ones;
-      empty: none): random constants (a synchronisation or timing-group offset), no noise;
+    - ``toa_bias_std_m`` [m]: the range-bias states' prior stds (one per state, after the AoA
+      biases; empty: none): random constants (a synchronisation or timing-group offset), no noise;
+    - ``cfo_std_hz_per_sqrt_s`` [Hz/sqrt(s)]: random walk of the carrier-frequency-offset state,
+      the last one; None: the state does not exist;
     - ``decouple_vertical``: drop the correlation between the vertical and the horizontal part
       of each VO step's translation error. The state is a level body on a road, whose height
       is its own process (and often aided by the known road height); a monocular VO's steps
@@ -52,6 +54,7 @@ class ProcessNoise:
     aoa_bias_std_rad: tuple[float, ...] = ()
     aoa_bias_time_s: float = 10.0
     toa_bias_std_m: tuple[float, ...] = ()
+    cfo_std_hz_per_sqrt_s: float | None = None
 
 
 def heading_change(rotvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -202,10 +205,16 @@ def predict_vo(x: np.ndarray, inc: VOIncrements, k: int, frac: float, q: Process
     Q[YAW, YAW] += q.yaw_std_rad_per_sqrt_s ** 2 * dt
     _add_bias_noise(Q, F, dt, q)
     na, nt = len(q.aoa_bias_std_rad), len(q.toa_bias_std_m)
+    end = n - nt - _cfo_states(q)
     if na:
-        j = np.arange(n - nt - na, n - nt)
+        j = np.arange(end - na, end)
         xn[j] = np.diag(F)[j] * x[j]
     return xn, F, Q
+
+
+def _cfo_states(q: ProcessNoise) -> int:
+    """1 when the state ends with a carrier-frequency-offset entry, else 0."""
+    return int(q.cfo_std_hz_per_sqrt_s is not None)
 
 
 def predict_cv(x: np.ndarray, dt: float, q: ProcessNoise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,14 +241,16 @@ def predict_cv(x: np.ndarray, dt: float, q: ProcessNoise) -> tuple[np.ndarray, n
 
 
 def _add_bias_noise(Q: np.ndarray, F: np.ndarray, dt: float, q: ProcessNoise) -> None:
-    """Add the scale and clock random walks and the AoA-bias Gauss-Markov processes (their
-    decay goes into ``F``) over ``dt`` [s]; the range biases (the last states) are constants."""
-    n, na, nt = Q.shape[0], len(q.aoa_bias_std_rad), len(q.toa_bias_std_m)
+    """Add the scale, clock and CFO random walks and the AoA-bias Gauss-Markov processes (their
+    decay goes into ``F``) over ``dt`` [s]; the range biases are constants."""
+    n, na, nt, nc = Q.shape[0], len(q.aoa_bias_std_rad), len(q.toa_bias_std_m), _cfo_states(q)
     Q[SCALE, SCALE] += q.scale_std_per_sqrt_s ** 2 * dt
-    if n - na - nt > SCALE + 1:
+    if n - na - nt - nc > SCALE + 1:
         Q[SCALE + 1, SCALE + 1] += q.clock_std_m_per_sqrt_s ** 2 * dt
     if na:
         a = np.exp(-dt / q.aoa_bias_time_s)
-        j = np.arange(n - nt - na, n - nt)
+        j = np.arange(n - nc - nt - na, n - nc - nt)
         F[j, j] = a
         Q[j, j] += np.asarray(q.aoa_bias_std_rad, float) ** 2 * (1.0 - a * a)
+    if nc:
+        Q[n - 1, n - 1] += q.cfo_std_hz_per_sqrt_s ** 2 * dt

@@ -14,7 +14,9 @@
   the measurements carry a persistent part, e.g. an array's calibration error, constant over a
   run): first-order Gauss-Markov states (:class:`fusion.motion.ProcessNoise`), after the clock;
 - ``b_range_j`` [m]: the range bias of base station ``j`` (a synchronisation or timing-group
-  offset constant over a run, ``c`` times it): random constants, after the AoA biases.
+  offset constant over a run, ``c`` times it): random constants, after the AoA biases;
+- ``cfo`` [Hz]: the UE's carrier frequency offset, common to the Doppler shifts of all base
+  stations (only with Doppler measurements): a random walk, the last state.
 """
 
 from __future__ import annotations
@@ -37,23 +39,31 @@ NAMES = ("p_x", "p_y", "p_z", "yaw", "v_x", "v_y", "v_z", "yaw_rate", "scale", "
 @dataclass(frozen=True)
 class StateLayout:
     """Which optional states exist: the clock bias, AoA bias pairs for ``aoa_bias`` base
-    stations, and range biases for ``toa_bias`` base stations (in that order, after the nine
-    kinematic states). ``dim`` is 9, plus 1 with the clock, plus 2 per AoA-bias and 1 per
-    range-bias base station."""
+    stations, range biases for ``toa_bias`` base stations and the carrier frequency offset
+    (in that order, after the nine kinematic states). ``dim`` is 9, plus 1 with the clock, plus 2
+    per AoA-bias and 1 per range-bias base station, plus 1 with the CFO."""
 
     clock: bool = False
     aoa_bias: int = 0
     toa_bias: int = 0
+    cfo: bool = False
 
     @property
     def dim(self) -> int:
-        return 9 + int(self.clock) + 2 * int(self.aoa_bias) + int(self.toa_bias)
+        return 9 + int(self.clock) + 2 * int(self.aoa_bias) + int(self.toa_bias) + int(self.cfo)
 
     @property
     def names(self) -> tuple[str, ...]:
         aoa = tuple(f"b_{a}_{j}" for j in range(self.aoa_bias) for a in ("theta", "phi"))
         toa = tuple(f"b_range_{j}" for j in range(self.toa_bias))
-        return NAMES[:9 + int(self.clock)] + aoa + toa
+        return NAMES[:9 + int(self.clock)] + aoa + toa + (("cfo",) if self.cfo else ())
+
+    @property
+    def cfo_index(self) -> int:
+        """Return the index of the carrier-frequency-offset state [Hz] (the last one)."""
+        if not self.cfo:
+            raise IndexError("no carrier-frequency-offset state (StateLayout(cfo=True))")
+        return self.dim - 1
 
     def aoa_bias_index(self, j: int) -> int:
         """Return the index of base station ``j``'s zenith bias (its azimuth bias follows)."""

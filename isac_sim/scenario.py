@@ -327,6 +327,20 @@ class GeometricConfig(Strict):
     ambiguity (docs/radio.md)."""
 
 
+class DopplerConfig(Strict):
+    """How the Doppler shift of a link's first path is measured (``fusion.use: [..., doppler]``):
+    from the phase progression of a DL-PRS resource repeated ``repetitions`` times, ``interval_s``
+    apart (TS 38.211 §7.4.1.7.3: repetition factor 1, 2, 4, 6, 8, 16 or 32, time gap 1 to 32
+    slots; 4 repetitions 8 slots apart at 120 kHz are 1 ms)."""
+
+    repetitions: Literal[2, 4, 6, 8, 16, 32] = 4
+    interval_s: Annotated[float, Field(gt=0, le=0.1)] = 1.0e-3
+    min_std_hz: NonNegFloat = 5.0
+    """Floor on the Doppler std [Hz], in quadrature: the UE oscillator's phase noise between
+    occasions (an rms phase error of 2° between occasions 1 ms apart is 5.6 Hz, 6 cm/s at
+    28 GHz; an assumption of this project, to be replaced by a measured figure)."""
+
+
 class MeasurementConfig(Strict):
     """How ray-traced paths become measurements (the replaceable measurement layer)."""
 
@@ -355,6 +369,9 @@ class MeasurementConfig(Strict):
     """Settings of the signal-level model (used when ``model: signal``, and by the geometric
     model's ``realistic`` receiver, which emulates it)."""
     geometric: GeometricConfig = GeometricConfig()
+    doppler: DopplerConfig = DopplerConfig()
+    """The Doppler measurement of the geometric model (its first path's Doppler shift; the
+    signal model measures none)."""
     """Settings of the geometric model (used when ``model: geometric``)."""
 
 
@@ -731,6 +748,9 @@ class FusionProcessNoise(Strict):
     decouple_vertical: bool = True
     """Ignore the correlation of a VO step's vertical and horizontal errors (level-body model;
     keeps the road-height aiding from turning VO's vertical drift into forward error)."""
+    cfo_std_ppm_per_sqrt_s: NonNegFloat = 1.0e-3
+    """Random walk of the carrier-frequency-offset state (with Doppler) [ppm/sqrt(s)] (an
+    oscillator's slow drift: 0.008 ppm a minute)."""
     aoa_bias_time_s: PosFloat = 10.0
     """Correlation time [s] of the AoA-bias states (Gauss-Markov), kept where the measurement
     model reports a persistent AoA error (the signal model's element phase errors): an array's
@@ -776,6 +796,9 @@ class FusionInit(Strict):
     scale for what heading drift did."""
     min_baseline_m: PosFloat = 5.0
     """``radio``: distance between fixes that sets the initial heading [m]."""
+    cfo_std_ppm: PosFloat = 0.1
+    """Prior std of the UE's carrier frequency offset (with Doppler) [ppm]: the frequency error
+    a UE may have against the received carrier (TS 38.101-1/-2 §6.4.1: ±0.1 ppm)."""
 
 
 class VOCovarianceConfig(Strict):
@@ -797,8 +820,10 @@ class FusionConfig(Strict):
     mode: Literal["loose", "tight"] = "tight"
     """``loose``: radio-only position fixes are the measurements; ``tight``: each base
     station's ToA/TDoA, AoA (and AoD) enter the filter directly, each through the gate."""
-    use: tuple[Literal["toa", "tdoa", "aoa", "aod"], ...] = ("toa", "aoa")
-    """Observables of the tight mode. ``tdoa`` adds a clock-bias state (estimated per epoch)."""
+    use: tuple[Literal["toa", "tdoa", "aoa", "aod", "doppler"], ...] = ("toa", "aoa")
+    """Observables of the tight mode. ``tdoa`` adds a clock-bias state (estimated per epoch);
+    ``doppler`` each link's Doppler shift (a velocity measurement), with a state for the UE's
+    carrier frequency offset common to all links."""
     gate_probability: Annotated[float, Field(gt=0, lt=1)] | None = 0.99
     """A measurement is rejected when its NIS exceeds this chi-square quantile; null: no gate."""
     huber: bool = False

@@ -50,7 +50,7 @@ class FusionResult:
 def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | None,
                   layout: StateLayout, rng: np.random.Generator, vo_method: str | None = None,
                   aoa_bias_std: np.ndarray | None = None,
-                  toa_bias_std: np.ndarray | None = None
+                  toa_bias_std: np.ndarray | None = None, carrier_hz: float | None = None
                   ) -> tuple[float, np.ndarray, np.ndarray]:
     """Return the filter's start ``(t0_s, x0 (n,), P0 (n, n))`` for ``fusion.init``.
 
@@ -61,7 +61,8 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
     (:data:`~isac_sim.scenario.SCALE_STD_BY_VO`); ``source: radio``: the first radio fix, heading
     and speed from the first fix at least ``min_baseline_m`` away. AoA-bias states (if the
     layout has them) start at zero with the stds ``aoa_bias_std (B, 2)`` [rad], range biases
-    with ``toa_bias_std (B,)`` [m].
+    with ``toa_bias_std (B,)`` [m], the carrier offset (with Doppler) with ``init.cfo_std_ppm`` of
+    ``carrier_hz``.
     """
     ini = cfg.init
     n = layout.dim
@@ -81,6 +82,8 @@ def initial_state(cfg, gt: Trajectory, fixes: PositionFixes, known_z: float | No
     if layout.toa_bias:                 # range biases [m] likewise
         i0 = layout.toa_bias_index(0)
         sd[i0:i0 + layout.toa_bias] = np.maximum(np.asarray(toa_bias_std).ravel(), 1e-9)
+    if layout.cfo:                      # the carrier offset starts at zero, its prior in Hz
+        sd[layout.cfo_index] = ini.cfo_std_ppm * 1e-6 * float(carrier_hz)
     x0 = np.zeros(n)
     if ini.source == "truth":
         t0 = float(gt.t_s[0])
@@ -150,11 +153,17 @@ def gate_log(res: FilterResult, ids: np.ndarray, meas: RadioMeasurements,
 
 
 def process_noise(cfg, vo_method: str | None, aoa_bias_std: np.ndarray | None = None,
-                  toa_bias_std: np.ndarray | None = None) -> ProcessNoise:
+                  toa_bias_std: np.ndarray | None = None, *, carrier_hz: float | None = None
+                  ) -> ProcessNoise:
     """Return the filter's process noise from ``fusion.process_noise``, the scale random walk
     by VO source where unset (:data:`~isac_sim.scenario.SCALE_RW_BY_VO`), and the AoA-bias
-    states' stationary stds ``aoa_bias_std (B, 2)`` [rad] (None: no such states)."""
+    states' stationary stds ``aoa_bias_std (B, 2)`` [rad] (None: no such states);
+    ``carrier_hz``: the state has a carrier-offset entry, whose random walk is
+    ``cfo_std_ppm_per_sqrt_s`` of this carrier (None: no such state)."""
     q = cfg.process_noise.model_dump()
+    cfo_ppm = q.pop("cfo_std_ppm_per_sqrt_s")
+    if carrier_hz is not None:
+        q["cfo_std_hz_per_sqrt_s"] = cfo_ppm * 1e-6 * carrier_hz
     if q["scale_std_per_sqrt_s"] is None:
         q["scale_std_per_sqrt_s"] = SCALE_RW_BY_VO[vo_method if vo_method in SCALE_RW_BY_VO
                                                    else None]
@@ -186,26 +195,34 @@ def fusion_stage(ctx: RunContext, radio: RadioResult, vo: VOStageResult | None
         # and range-bias states where it reports a persistent ToA part (per-BS timing)
         range_std = (toa_bias_stds(meas) if cfg.mode == "tight"
                      and ("toa" in use or "tdoa" in use) else None)
+        # the UE's carrier offset, common to every link's Doppler shift: a state whenever the
+        # filter takes Doppler (it cannot know the oscillator is locked)
+        cfo = cfg.mode == "tight" and "doppler" in use
         layout = StateLayout(clock=cfg.mode == "tight" and "tdoa" in use,
                              aoa_bias=0 if bias_std is None else len(bias_std),
-                             toa_bias=0 if range_std is None else len(range_std))
+                             toa_bias=0 if range_std is None else len(range_std), cfo=cfo)
         if cfg.mode == "tight":
             ms, ids = tight_measurements(
                 meas, use, known_z=ctx.known_z, height_std_m=cfg.height_aiding_std_m,
                 nlos_prior=radio.nlos_prior,
                 aoa_bias_base=None if bias_std is None else layout.aoa_bias_index(0),
-                toa_bias_base=None if range_std is None else layout.toa_bias_index(0))
+                toa_bias_base=None if range_std is None else layout.toa_bias_index(0),
+                cfo_index=layout.cfo_index if cfo else None,
+                doppler_lag_s=(0.5 * float(np.median(np.diff(vo.increments.t_s)))
+                               if vo is not None and len(vo.increments.t_s) > 1 else 0.0))
         else:
             ms, ids = loose_measurements(fixes, known_z=ctx.known_z,
                                          height_std_m=cfg.height_aiding_std_m)
         t0, x0, P0 = initial_state(cfg, ctx.gt, fixes, ctx.known_z, layout, ctx.rng("fusion"),
                                    vo_method=scn.vo.method if scn.vo is not None else None,
-                                   aoa_bias_std=bias_std, toa_bias_std=range_std)
+                                   aoa_bias_std=bias_std, toa_bias_std=range_std,
+                                   carrier_hz=scn.radio.frequency_hz)
         filt = FilterConfig(
             layout=layout,
             # the schema mirrors fusion.ProcessNoise field by field (fusion may not import it)
             noise=process_noise(cfg, scn.vo.method if scn.vo is not None else None,
-                                bias_std, range_std),
+                                bias_std, range_std,
+                                carrier_hz=scn.radio.frequency_hz if cfo else None),
             gate=GateConfig(probability=cfg.gate_probability, huber=cfg.huber,
                             huber_k=cfg.huber_k, recover_after_s=cfg.recover_after_s),
             # TDoA assumes nothing about the UE clock: its offset is a new unknown at every

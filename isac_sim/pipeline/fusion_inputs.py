@@ -16,7 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
-from fusion import Anchor, AoA, AoD, Measurement, PositionFix, TDoA, ToA
+from fusion import Anchor, AoA, AoD, Doppler, Measurement, PositionFix, TDoA, ToA
 
 from ..geometry import InputError
 from ..radio.measurements import SPEED_OF_LIGHT, PositionFixes, RadioMeasurements
@@ -79,6 +79,18 @@ def _range_model(u: str, meas: RadioMeasurements, e: int, b: int,
                                          bias_index=bias_index), np.array([z])
 
 
+def _doppler_model(meas: RadioMeasurements, e: int, b: int, cfo_index: int | None,
+                   lag_s: float = 0.0):
+    """Return ``(model, z)`` of the Doppler shift of link ``(e, b)``, or None when it is not
+    usable (no measurement, or a non-finite or zero std). ``lag_s``: half the VO step
+    (:class:`fusion.Doppler`)."""
+    z, sd = meas.doppler_hz[e, b], meas.std_doppler_hz[e, b]
+    if not (np.isfinite(z) and np.isfinite(sd) and sd > 0):
+        return None
+    return Doppler(meas.bs_pos_m[b], SPEED_OF_LIGHT / meas.carrier_hz, sd,
+                   source=meas.bs_names[b], cfo_index=cfo_index, lag_s=lag_s), np.array([z])
+
+
 def aoa_bias_stds(meas: RadioMeasurements) -> np.ndarray | None:
     """Return ``(B, 2)`` the stationary stds [rad] of each base station's AoA bias (zenith,
     azimuth): the median over the run of the persistent part the measurement model reports
@@ -118,7 +130,8 @@ def _angle_model(u: str, meas: RadioMeasurements, e: int, b: int, bias_index: in
 def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
                        known_z: float | None = None, height_std_m: float | None = None,
                        nlos_prior: np.ndarray | None = None,
-                       aoa_bias_base: int | None = None, toa_bias_base: int | None = None
+                       aoa_bias_base: int | None = None, toa_bias_base: int | None = None,
+                       cfo_index: int | None = None, doppler_lag_s: float = 0.0
                        ) -> tuple[list[Measurement], np.ndarray]:
     """Return per-link measurements and their ``(epoch, bs)`` ids ``(M, 2)``.
 
@@ -130,11 +143,19 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
     ``fixes.fault_prob``), carried by its measurements for the filter's link test.
     ``aoa_bias_base``: the state index of base station 0's AoA-bias pair (base station ``b``'s
     at ``aoa_bias_base + 2 b``); None: no bias states. ``toa_bias_base``: the same for the
-    range biases (base station ``b``'s at ``toa_bias_base + b``).
+    range biases (base station ``b``'s at ``toa_bias_base + b``). ``doppler`` (each link's
+    Doppler shift, a velocity measurement) needs the measurement model's Doppler; ``cfo_index``
+    the state index of the UE's carrier offset it carries (None: none), ``doppler_lag_s`` half
+    the VO step (:class:`fusion.Doppler`).
     """
     for u in use:
-        if u not in ("toa", "tdoa", "aoa", "aod"):
-            raise InputError("fusion.use", f"unknown observable {u!r}", "use toa, tdoa, aoa or aod")
+        if u not in ("toa", "tdoa", "aoa", "aod", "doppler"):
+            raise InputError("fusion.use", f"unknown observable {u!r}",
+                             "use toa, tdoa, aoa, aod or doppler")
+    if "doppler" in use and meas.doppler_hz is None:
+        raise InputError("fusion.use", "doppler needs the measurement model's Doppler shifts, and "
+                         "this one measures none (the signal model, or a trace without them)",
+                         "use radio.measurement.model: geometric, or drop doppler")
     out, ids = [], []
     E, _ = meas.valid.shape
     for e in range(E):
@@ -144,6 +165,8 @@ def tight_measurements(meas: RadioMeasurements, use: Sequence[str], *,
                 if u in ("toa", "tdoa"):
                     got = _range_model(u, meas, e, b, None if toa_bias_base is None
                                        else toa_bias_base + int(b))
+                elif u == "doppler":
+                    got = _doppler_model(meas, e, b, cfo_index, doppler_lag_s)
                 else:
                     got = _angle_model(u, meas, e, b, None if aoa_bias_base is None or u != "aoa"
                                        else aoa_bias_base + 2 * int(b))

@@ -169,7 +169,7 @@ def sensing_stage(ctx: RunContext, radio: RadioResult) -> SensingResult | None:
         cars = []
         det_rows, echo_rows, rd_best = [], [], None
         clutter = {}
-        frames = [(t, [], []) for t in t_frames]
+        scans = [[] for _ in t_frames]          # per frame: one (pos, cov) list per radar
         n_tests = 0
         cost = {"rcs_s": 0.0, "processing_s": 0.0}
         taper = (hann(grid.num_subcarriers), hann(grid.num_symbols))
@@ -279,6 +279,8 @@ def sensing_stage(ctx: RunContext, radio: RadioResult) -> SensingResult | None:
                     C = position_covariance(L, e.u, std_L, std_u, rx_pos, R_rx, tx_pos)
                     ests.append((pw, bi, rr, dd, e, xyz, C))
                 labels = _label(ests, direct, ech, grid)
+                scan = ([], [])
+                scans[fi].append(scan)
                 for (pw, bi, rr, dd, e, xyz, C), (lab, tj) in zip(ests, labels):
                     if tj >= 0 and lab == "target":
                         d_tau, d_nu, snr_t = direct[tj]
@@ -295,8 +297,8 @@ def sensing_stage(ctx: RunContext, radio: RadioResult) -> SensingResult | None:
                                      lam * e.std_doppler_hz / 2))
                     if rd_best is None or pw > rd_best[0]:
                         rd_best = (pw, 10 * np.log10(np.maximum(P[bi], 1e-3)), r.name, float(t))
-                    frames[fi][1].append(xyz[:2])
-                    frames[fi][2].append(C[:2, :2])
+                    scan[0].append(xyz[:2])
+                    scan[1].append(C[:2, :2])
                 cost["processing_s"] += time.perf_counter() - t1
                 hit_targets = {tj for lab, tj in labels if lab == "target"}
                 for tj, (tau_j, nu_j, snr_j) in direct.items():
@@ -306,8 +308,8 @@ def sensing_stage(ctx: RunContext, radio: RadioResult) -> SensingResult | None:
             unplace()
         dets = pd.DataFrame(det_rows, columns=DETECTION_COLUMNS)
         echoes = pd.DataFrame(echo_rows, columns=ECHO_COLUMNS)
-        trk = track([(t, np.array(p).reshape(-1, 2), np.array(c).reshape(-1, 2, 2))
-                     for t, p, c in frames], sen.tracker)
+        trk = track([(t, [(np.array(p).reshape(-1, 2), np.array(c).reshape(-1, 2, 2))
+                          for p, c in sc]) for t, sc in zip(t_frames, scans)], sen.tracker)
         tracks, ospa_rows = _track_tables(trk, truth, echoes, sen.ospa_cutoff_m)
     rd_map = None
     if rd_best is not None:

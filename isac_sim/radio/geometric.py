@@ -206,6 +206,7 @@ class GeometricModel(MeasurementModel):
             leak_bs, leak_ue = link_leakage_covs(radio, aoa_t, aoa_p, aod_t, aod_p,
                                                  feats["k_factor_db"])
             cov_bs, cov_ue = cov_bs + leak_bs, cov_ue + leak_ue
+        doppler = self._doppler(table, det, snr_post_db, valid, snr_db, rng)
         s_at, s_ap, c_a = angle_std_corr(cov_bs)
         s_dt, s_dp, c_d = angle_std_corr(cov_ue)
         los_ref = los_snr_ref_db(radio, lb, mask(aoa_t), mask(aoa_p), mask(aod_t), mask(aod_p))
@@ -227,7 +228,36 @@ class GeometricModel(MeasurementModel):
             bias_std_aoa_phi_rad=bias_p, bias_std_toa_s=bias_toa,
             aoa_front_side=(tuple(bs.array.num_elements > 1 for bs in radio.base_stations)
                             if realistic else None),
-            aod_front_side=(radio.ue_array.num_elements > 1) if realistic else None)
+            aod_front_side=(radio.ue_array.num_elements > 1) if realistic else None,
+            **doppler)
+
+    def _doppler(self, table: PathTable, det: np.ndarray, snr_post_db: np.ndarray,
+                 valid: np.ndarray, snr_db: np.ndarray, rng: np.random.Generator) -> dict:
+        """The first detected path's Doppler shift with the UE's carrier offset and noise.
+
+        The UE measures the phase progression of the link's PRS over ``repetitions`` occasions
+        ``interval_s`` apart: a tone in white noise, whose frequency CRLB at the per-occasion
+        post-processing SNR ``ρ`` is ``σ² = 6 / ((2π T)² · L ρ · (L² − 1))`` (Rife & Boorstyn),
+        with the floor ``min_std_hz`` in quadrature. The UE's carrier offset is its clock's
+        frequency error (``clock_drift_ppm``) times the carrier, common to all links. Drawn
+        after every other draw of the model (one ``(E, B)`` normal), so adding Doppler leaves
+        the other measurements' numbers as they were. Empty without the trace's Doppler.
+        """
+        if "doppler_hz" not in table.paths.columns:
+            return {}
+        m = self.radio.measurement
+        E, B = valid.shape
+        first = first_detected_paths(table.paths, det, (E, B))
+        nu = first.grid(first.column("doppler_hz"))
+        cfg = m.doppler
+        L, T = cfg.repetitions, cfg.interval_s
+        rho = 10 ** (snr_db / 10)
+        var = 6.0 / ((2 * np.pi * T) ** 2 * L * rho * (L * L - 1)) + cfg.min_std_hz ** 2
+        std = np.sqrt(var)
+        cfo = np.full(E, m.clock_drift_ppm * 1e-6 * self.radio.frequency_hz)
+        meas = nu + cfo[:, None] + rng.standard_normal((E, B)) * np.where(valid, std, 0.0)
+        return dict(doppler_hz=np.where(valid, meas, np.nan),
+                    std_doppler_hz=np.where(valid, std, np.nan), cfo_hz=cfo)
 
     def _realistic(self, table: PathTable, snr_post_db: np.ndarray,
                    rng: np.random.Generator) -> dict:

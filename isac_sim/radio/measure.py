@@ -62,7 +62,7 @@ def measurements_frame(meas: RadioMeasurements, peb_m: np.ndarray | None = None)
     for name in ("k_factor_db", "los_hint", "crlb_std_toa_s", "crlb_std_aoa_theta_rad",
                  "crlb_std_aoa_phi_rad", "crlb_corr_aoa", "link_power_db",
                  "bias_std_aoa_theta_rad", "bias_std_aoa_phi_rad",
-                 "bias_std_toa_s"):   # optional fields
+                 "bias_std_toa_s", "doppler_hz", "std_doppler_hz"):   # optional fields
         if getattr(meas, name, None) is not None:
             cols[name] = getattr(meas, name).ravel()
     cols["clock_offset_s"] = meas.clock_offset_s[ee.ravel()]

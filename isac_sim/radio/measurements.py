@@ -74,6 +74,11 @@ class RadioMeasurements:
     # (synchronisation, timing-error group), inside std_toa_s
     bias_std_toa_s: np.ndarray | None = None
     carrier_hz: float | None = None                  # carrier frequency [Hz]
+    # (E, B) the first path's Doppler shift at the UE [Hz], with the UE's carrier offset, and its
+    # std [Hz] (the geometric model; None where the model measures no Doppler)
+    doppler_hz: np.ndarray | None = None
+    std_doppler_hz: np.ndarray | None = None
+    cfo_hz: np.ndarray | None = None                 # (E,) the UE's true carrier offset [Hz]
     # (B,) per base station: its azimuths are a planar array's front-side mirror of back-side
     # arrivals (phi -> pi - phi where |phi| > pi/2), as a real panel reports them; positioning
     # and fusion then mirror their predictions the same way. None: true angles (ideal).

@@ -34,7 +34,8 @@ from ..world.materials import material_at
 from .measurements import SPEED_OF_LIGHT
 from .models import unit_vector
 
-TRACE_FORMAT_VERSION = 1
+TRACE_FORMAT_VERSION = 2
+"""2: paths carry their Doppler shift (``doppler_hz``) from the UE's velocity."""
 PATHS_FILE = "paths.parquet"
 """The table's file in its cache entry."""
 
@@ -48,7 +49,8 @@ class PathTable:
     ``gain_re``/``gain_im`` complex path coefficient at the array reference points (element
     patterns included, array phases removed), ``power_db`` = 10 log10 |gain|^2, ``depth`` number
     of interactions, ``los`` (depth 0), ``kinds`` interaction codes joined by '-' (1 specular,
-    2 diffuse, 4 refraction, 8 diffraction).
+    2 diffuse, 4 refraction, 8 diffraction), ``doppler_hz`` the Doppler shift of the path at the
+    moving UE (Sionna's, from the UE velocity of :func:`ue_velocity`; base stations are static).
     """
 
     paths: pd.DataFrame
@@ -217,6 +219,14 @@ def trace(world, radio, ue: Trajectory, *, cache_dir: Path | None = None,
     return PathTable(paths=df, **meta), stats
 
 
+def ue_velocity(ue: Trajectory) -> np.ndarray:
+    """Return the UE velocity ``(E, 3)`` [m/s] at each epoch: the time derivative of its
+    positions (central differences, one-sided at the ends; zero for a single epoch)."""
+    if len(ue) < 2:
+        return np.zeros((len(ue), 3))
+    return np.gradient(ue.pos_m, ue.t_s, axis=0)
+
+
 def _chunks(n: int, max_per_call: int) -> list[np.ndarray]:
     """Split ``range(n)`` into balanced chunks of at most ``max_per_call``."""
     k = max(1, -(-n // max_per_call))
@@ -235,6 +245,7 @@ def _trace_all(world, radio, ue: Trajectory, bs_pos, bs_rot, materials, progress
     size = max(len(c) for c in chunks)
     ue_rot = ue.T_world_body[:, :3, :3]
     ue_ori = [_orientation(R) for R in ue_rot]
+    ue_vel = ue_velocity(ue)
     scene.rx_array = _planar_array(radio.ue_array)
     rxs = [Receiver(f"ue-{i}", position=[0.0, 0.0, 0.0]) for i in range(size)]
     scene.add(rxs)
@@ -255,6 +266,7 @@ def _trace_all(world, radio, ue: Trajectory, bs_pos, bs_rot, materials, progress
             for r, e in zip(rxs, pad):
                 r.position = [float(v) for v in ue.pos_m[e]]
                 r.orientation = list(ue_ori[e])
+                r.velocity = [float(v) for v in ue_vel[e]]
             paths = solver(scene, max_depth=radio.max_depth,
                            samples_per_src=radio.samples_per_src, synthetic_array=True,
                            diffraction=radio.diffraction, seed=1)
@@ -264,7 +276,7 @@ def _trace_all(world, radio, ue: Trajectory, bs_pos, bs_rot, materials, progress
         scene.remove(tx.name)
     bar.close()
     cols = ["epoch", "bs", "tau_s", "theta_t", "phi_t", "theta_r", "phi_r", "gain_re",
-            "gain_im", "power_db", "depth", "los", "kinds"]
+            "gain_im", "power_db", "depth", "los", "kinds", "doppler_hz"]
     df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=cols)
     df = df.sort_values(["epoch", "bs", "tau_s"], kind="stable").reset_index(drop=True)
     return df[cols], calls
@@ -290,6 +302,7 @@ def _extract(paths, idx, b, tx_el, radio, wavelength, ue_rot) -> pd.DataFrame:
     gain = a[:, 0, 0, :] * np.exp(-1j * phase)
     power = np.mean(np.abs(a) ** 2, axis=(1, 2))             # identical elements: |a| is common
     depth = np.count_nonzero(inter != 0, axis=0)
+    dop = paths.doppler.numpy()[:n, 0, :]                    # [rx, paths]
     kinds = np.where(inter == 0, 0, inter)
     r, p = np.nonzero(valid)
     kind_str = ["-".join(str(int(k)) for k in kinds[:, i, j] if k) for i, j in zip(r, p)]
@@ -298,4 +311,4 @@ def _extract(paths, idx, b, tx_el, radio, wavelength, ue_rot) -> pd.DataFrame:
         tau_s=tau[r, p].astype(np.float64), theta_t=th_t[r, p], phi_t=ph_t[r, p],
         theta_r=th_r[r, p], phi_r=ph_r[r, p], gain_re=gain[r, p].real, gain_im=gain[r, p].imag,
         power_db=10 * np.log10(np.maximum(power[r, p], 1e-30)), depth=depth[r, p].astype(np.int8),
-        los=(depth[r, p] == 0), kinds=kind_str))
+        los=(depth[r, p] == 0), kinds=kind_str, doppler_hz=dop[r, p].astype(np.float64)))

@@ -25,10 +25,13 @@ def _time(t_s: float) -> datetime.datetime:
     return EPOCH + datetime.timedelta(seconds=float(t_s))
 
 
-def track(frames: list[tuple[float, np.ndarray, np.ndarray]], cfg) -> list[dict]:
+def track(frames: list[tuple[float, list[tuple[np.ndarray, np.ndarray]]]], cfg) -> list[dict]:
     """Return the confirmed tracks' states after each frame.
 
-    ``frames``: ``(t_s, pos (K, 2) [m], cov (K, 2, 2) [m²])`` in time order; ``cfg`` a
+    ``frames``: ``(t_s, scans)`` in time order, ``scans`` one ``(pos (K, 2) [m], cov (K, 2, 2)
+    [m²])`` per radar. A frame's scans update the tracks one after the other (sequential
+    updating: each radar sees a car at most once, so one radar's detection of it is assigned
+    to the track the other's started, instead of starting a duplicate). ``cfg`` a
     :class:`~isac_sim.scenario.TrackerConfig`. Returns one dict per frame: ``t_s``, ``ids``
     (track numbers), ``state (T, 4)`` ``[x, vx, y, vy]``, ``cov (T, 4, 4)``.
     """
@@ -64,22 +67,24 @@ def track(frames: list[tuple[float, np.ndarray, np.ndarray]], cfg) -> list[dict]
         min_points=cfg.confirm_hits)
     tracks: set = set()
     out = []
-    for t_s, pos, cov in frames:
+    for t_s, scans in frames:
         time = _time(t_s)
-        dets = {Detection(np.asarray(p, float).reshape(2, 1), timestamp=time,
-                          measurement_model=LinearGaussian(ndim_state=4, mapping=(0, 2),
-                                                           noise_covar=np.asarray(c, float)))
-                for p, c in zip(pos, cov)}
-        assoc = associator.associate(tracks, dets, time)
-        used = set()
-        for trk, h in assoc.items():
-            if h:
-                trk.append(updater.update(h))
-                used.add(h.measurement)
-            else:
-                trk.append(h.prediction)
-        tracks -= deleter.delete_tracks(tracks)
-        tracks |= initiator.initiate(dets - used, time)
+        for i, (pos, cov) in enumerate(scans):
+            dets = {Detection(np.asarray(p, float).reshape(2, 1), timestamp=time,
+                              measurement_model=LinearGaussian(ndim_state=4, mapping=(0, 2),
+                                                               noise_covar=np.asarray(c, float)))
+                    for p, c in zip(pos, cov)}
+            assoc = associator.associate(tracks, dets, time)
+            used = set()
+            for trk, h in assoc.items():
+                if h:
+                    trk.append(updater.update(h))
+                    used.add(h.measurement)
+                elif i == 0:            # a missed frame counts once, not once per radar
+                    trk.append(h.prediction)
+            if i == len(scans) - 1:
+                tracks -= deleter.delete_tracks(tracks)
+            tracks |= initiator.initiate(dets - used, time)
         live = sorted(tracks, key=lambda tr: tr.id)
         out.append(dict(t_s=float(t_s), ids=[tr.id for tr in live],
                         state=np.array([np.asarray(tr.state_vector, float).ravel() for tr in live]

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fusion import (AoA, AoD, NotPositiveDefiniteError, PositionFix, ProcessNoise, StateLayout,
+from fusion import (AoA, AoD, Doppler, NotPositiveDefiniteError, PositionFix, ProcessNoise, StateLayout,
                     TDoA, ToA, UnknownMeasurementError, VOIncrement, VOIncrements, make_model,
                     predict_cv, predict_vo)
 from fusion.motion import heading_change
@@ -44,7 +44,8 @@ def models(rng):
     s = np.array([rng.uniform(-80, 80), rng.uniform(-80, 80), rng.uniform(10, 40)])
     R = Rotation.from_euler("ZYX", rng.uniform(-1, 1, 3)).as_matrix()
     C2 = np.array([[1e-4, 2e-5], [2e-5, 3e-4]])
-    return [ToA(s, 0.1), TDoA(s, 0.1), AoA(s, R, C2), AoD(s, C2),
+    return [ToA(s, 0.1), TDoA(s, 0.1), AoA(s, R, C2), AoD(s, C2), Doppler(s, 0.0107, 5.0),
+            Doppler(s, 0.0107, 5.0, cfo_index=9, lag_s=0.05),
             PositionFix(np.eye(3) * 0.5), PositionFix(np.eye(2), dims=(0, 1)),
             VOIncrement(0.1, np.diag([1e-4, 1e-4, 1e-4, 1e-6]))]
 
@@ -162,6 +163,28 @@ def test_heading_change_of_yaw_rotation_and_its_jacobian():
 
 def test_layout_dimension():
     assert StateLayout().dim == 9 and StateLayout(clock=True).dim == 10
+    lay = StateLayout(clock=True, aoa_bias=2, toa_bias=2, cfo=True)
+    assert lay.dim == 9 + 1 + 4 + 2 + 1 and lay.cfo_index == lay.dim - 1
+    assert lay.names[-1] == "cfo" and lay.toa_bias_index(1) == lay.dim - 2
+
+
+def test_doppler_closed_form_and_cfo_random_walk():
+    lam = 299_792_458.0 / 28e9
+    x = np.zeros(10)
+    x[0:3] = [10.0, 0.0, 1.5]
+    x[4:7] = [-10.0, 0.0, 0.0]                 # towards the base station at the origin height
+    x[9] = 250.0                               # the carrier offset [Hz]
+    s = np.array([0.0, 0.0, 1.5])
+    assert Doppler(s, lam, 1.0).h(x)[0] == pytest.approx(10.0 / lam)
+    assert Doppler(s, lam, 1.0, cfo_index=9).h(x)[0] == pytest.approx(10.0 / lam + 250.0)
+    x[4:7] = [0.0, 7.0, 0.0]                   # crossing: no radial velocity
+    assert Doppler(s, lam, 1.0).h(x)[0] == pytest.approx(0.0, abs=1e-9)
+    # the CFO state (the last) is a random walk of the given density; range biases constants
+    q = ProcessNoise(toa_bias_std_m=(1.0,), cfo_std_hz_per_sqrt_s=3.0)
+    xs = np.zeros(11)
+    xs[8] = 1.0
+    _, F, Q = predict_cv(xs, 0.5, q)
+    assert Q[10, 10] == pytest.approx(9.0 * 0.5) and Q[9, 9] == 0.0 and F[10, 10] == 1.0
 
 
 def test_vertical_decoupling_drops_only_the_vertical_horizontal_correlation():

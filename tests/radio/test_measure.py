@@ -217,3 +217,31 @@ def test_realistic_receiver_errors_exceed_the_crlb_in_an_unresolved_echo():
         geometric=GeometricConfig(receiver="realistic"))), np.random.default_rng(1))
     assert _z_std(ideal, ue) == pytest.approx(1.0, abs=0.1)
     assert _z_std(real, ue) > 1.4
+
+
+def test_doppler_has_its_bound_the_ue_carrier_offset_and_leaves_other_draws_alone():
+    """The first path's Doppler: the true shift plus the UE's carrier offset (its clock's
+    frequency error times the carrier), with the tone-frequency CRLB over the PRS occasions
+    and the floor as its std; a table without Doppler gives none, and the other measurements'
+    numbers do not change when Doppler is there (its draw comes last)."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    ue = np.column_stack([rng.uniform(20, 80, n), rng.uniform(-40, 40, n), np.full(n, 1.5)])
+    plain = _table(ue, power_db=-105.0)
+    df = plain.paths.assign(doppler_hz=np.where(plain.paths.los, 321.0, -50.0))
+    table = PathTable(**{**plain.__dict__, "paths": df})
+    radio = _radio(measurement={"use": ["toa", "aoa"], "clock_drift_ppm": 0.02,
+                                "doppler": {"repetitions": 4, "interval_s": 1e-3,
+                                            "min_std_hz": 2.0}})
+    m = measure(table, radio, np.random.default_rng(9))
+    cfo = 0.02e-6 * 28e9
+    assert m.cfo_hz == pytest.approx(np.full(n, cfo))
+    rho = 10 ** (m.snr_db / 10)
+    std = np.sqrt(6 / ((2 * np.pi * 1e-3) ** 2 * 4 * rho * 15) + 2.0 ** 2)
+    np.testing.assert_allclose(m.std_doppler_hz, std, rtol=1e-12)
+    z = (m.doppler_hz - 321.0 - cfo) / m.std_doppler_hz
+    assert abs(np.nanmean(z)) < 0.06 and np.nanstd(z) == pytest.approx(1.0, abs=0.04)
+    without = measure(plain, radio, np.random.default_rng(9))
+    assert without.doppler_hz is None
+    np.testing.assert_array_equal(without.toa_s, m.toa_s)
+    np.testing.assert_array_equal(without.aoa_phi_rad, m.aoa_phi_rad)

@@ -107,3 +107,16 @@ def test_sub_thz_carriers_trace(world, f_hz):
     np.testing.assert_allclose(los.sort_values("epoch").power_db,
                                20 * np.log10(lam / (4 * np.pi * d)), atol=0.05)
     assert table.materials["concrete"]["source"] == "ITU-R P.2040-3"
+
+
+def test_los_doppler_of_a_moving_ue_equals_v_dot_k_over_lambda(world, tmp_path):
+    """The traced paths carry the Doppler of the UE's motion: ``v·k/λ`` on the LOS, ``k`` the
+    unit direction from the UE to the base station (moving towards it: positive)."""
+    v = np.array([0.0, 10.0, 0.0])
+    pos = np.array([[3.0, 20.0, 1.5], [3.0, 21.0, 1.5], [3.0, 22.0, 1.5]])
+    ue = Trajectory(np.arange(3) * 0.1, pose_from_xyz_yaw(pos, np.full(3, np.pi / 2)))
+    table, _ = trace(world, _radio(), ue, cache_dir=tmp_path, progress=False)
+    los = _one(table.paths, True).set_index("epoch").sort_index()
+    k = (BS_POS - pos) / np.linalg.norm(BS_POS - pos, axis=1, keepdims=True)
+    np.testing.assert_allclose(los.doppler_hz.to_numpy(), k @ v / (C / 28e9), rtol=1e-4)
+    assert (los.doppler_hz < 0).all()                    # driving away from the base station

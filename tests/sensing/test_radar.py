@@ -112,9 +112,11 @@ def test_ospa_closed_form_and_tracker_follows_two_targets():
         t = 0.5 * i
         xy = np.array([[5.0 * t, 0.0], [100.0, 3.0 * t]])
         truth.append(xy)
-        frames.append((t, xy + 0.2 * rng.standard_normal(xy.shape), np.tile(0.04 * np.eye(2),
-                                                                         (2, 1, 1))))
+        # two radars see both cars: each radar's detections are one scan of the frame
+        frames.append((t, [(xy + 0.2 * rng.standard_normal(xy.shape),
+                            np.tile(0.04 * np.eye(2), (2, 1, 1))) for _ in range(2)]))
     out = track(frames, TrackerConfig())
-    assert all(len(f["ids"]) == 2 for f in out[3:])           # confirmed after 3 hits
-    d = [ospa(f["state"][:, [0, 2]], xy, 10.0) for f, xy in zip(out[3:], truth[3:])]
+    assert all(len(f["ids"]) == 2 for f in out[2:])   # 3 hits (2 radars): confirmed, no twins
+    assert len({i for f in out for i in f["ids"]}) == 2
+    d = [ospa(f["state"][:, [0, 2]], xy, 10.0) for f, xy in zip(out[2:], truth[2:])]
     assert np.mean(d) < 0.5
