@@ -241,6 +241,12 @@ def test_schema_process_noise_mirrors_the_library_defaults():
     assert schema.pop("scale_std_per_sqrt_s") is None
     assert lib.pop("aoa_bias_std_rad") == () and lib.pop("toa_bias_std_m") == ()
     assert lib.pop("scale_std_per_sqrt_s") == SCALE_RW_BY_VO["clstm"]
+    # the carrier offset's walk: in ppm in the schema, in Hz of the carrier in the library (the
+    # pipeline converts it, with the state: None means no such state)
+    assert lib.pop("cfo_std_hz_per_sqrt_s") is None
+    ppm = schema.pop("cfo_std_ppm_per_sqrt_s")
+    assert process_noise(FusionConfig(), "clstm", carrier_hz=28e9).cfo_std_hz_per_sqrt_s == \
+        pytest.approx(ppm * 1e-6 * 28e9)
     assert schema == lib
     cfg = FusionConfig()
     for method in SCALE_RW_BY_VO:
