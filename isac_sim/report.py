@@ -467,13 +467,15 @@ def sensing_section(metrics: dict, *, plots: bool) -> list[str]:
         f"{s['false_alarm_prob']:.0e} per cell and beam; tracks: Stone Soup GNN (docs/sensing.md).",
         "",
         "| detection probability (moving) | all targets | false-alarm rate | range RMSE [m] "
-        "(bound) | velocity RMSE [m/s] (bound) | OSPA [m] | OSPA all moving [m] | track breaks |",
-        "|---|---|---|---|---|---|---|---|",
+        "(bound) | velocity RMSE [m/s] (bound) | OSPA [m] | OSPA all moving [m] | GOSPA [m] | "
+        "track breaks |",
+        "|---|---|---|---|---|---|---|---|---|",
         f"| {_num(s['detection_probability'], pct=True)} | "
         f"{_num(s['detection_probability_all'], pct=True)} | {s['false_alarm_rate']:.1e} | "
         f"{f(s['range_rmse_m'], '.3f')} ({f(s['range_crlb_m'], '.3f')}) | "
         f"{f(s['velocity_rmse_mps'], '.3f')} ({f(s['velocity_crlb_mps'], '.3f')}) | "
-        f"{f(s['ospa_mean_m'], '.2f')} | {f(s['ospa_all_mean_m'], '.2f')} | {s['track_breaks']} |",
+        f"{f(s['ospa_mean_m'], '.2f')} | {f(s['ospa_all_mean_m'], '.2f')} | "
+        f"{f(s['gospa_mean_m'], '.2f')} | {s['track_breaks']} |",
         "",
         f"Detections: {s['num_detections']} ({s['target_detections']} direct echoes, "
         f"{s['multipath_detections']} via a reflection, {s['false_detections']} false).", ""]

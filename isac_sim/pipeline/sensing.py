@@ -38,7 +38,7 @@ from ..sensing.estimate import estimate_path
 from ..sensing.geometry import position_covariance, target_position
 from ..sensing.radar import (SPEED_OF_LIGHT, RadarGrid, add_noise, echo_samples, hann,
                              notch_bins, range_doppler, remove_static)
-from ..sensing.tracking import ospa, track
+from ..sensing.tracking import gospa, ospa, track
 from ..traffic import Traffic, make_traffic
 from .context import RunContext
 from .radio import RadioResult, radio_materials
@@ -380,8 +380,8 @@ def _label(ests: list, direct: dict, ech: dict | None, grid: RadarGrid) -> list:
 
 def _track_tables(trk: list[dict], truth: pd.DataFrame, echoes: pd.DataFrame, cutoff: float):
     """The tracks as one row per (frame, track) and OSPA per frame against the moving targets
-    that at least one radar had a direct echo of (``ospa_m``) and against all moving targets
-    (``ospa_all_m``)."""
+    that at least one radar had a direct echo of (``ospa_m``; GOSPA ``gospa_m``) and against all
+    moving targets (``ospa_all_m``)."""
     rows, orows = [], []
     for fr in trk:
         t = fr["t_s"]
@@ -393,9 +393,10 @@ def _track_tables(trk: list[dict], truth: pd.DataFrame, echoes: pd.DataFrame, cu
         vis = tru[tru.target.isin(seen)]
         est = fr["state"][:, [0, 2]] if len(fr["state"]) else np.zeros((0, 2))
         orows.append((t, ospa(est, vis[["x_m", "y_m"]].to_numpy(), cutoff, t),
-                      ospa(est, tru[["x_m", "y_m"]].to_numpy(), cutoff, t), len(est), len(vis),
+                      ospa(est, tru[["x_m", "y_m"]].to_numpy(), cutoff, t),
+                      gospa(est, vis[["x_m", "y_m"]].to_numpy(), cutoff, t), len(est), len(vis),
                       len(tru)))
     tracks = pd.DataFrame(rows, columns=["t_s", "track", "x_m", "y_m", "vx_mps", "vy_mps",
                                          "pos_std_m"])
-    return tracks, pd.DataFrame(orows, columns=["t_s", "ospa_m", "ospa_all_m", "num_tracks",
-                                                "num_visible", "num_moving"])
+    return tracks, pd.DataFrame(orows, columns=["t_s", "ospa_m", "ospa_all_m", "gospa_m",
+                                                "num_tracks", "num_visible", "num_moving"])

@@ -11,7 +11,8 @@
   their bounds (``*_crlb_m``) at each detection's estimated SNR.
 * ``ospa_mean_m``: OSPA (order 1, cut-off ``ospa_cutoff_m``) of the confirmed tracks against the
   moving targets some radar had a direct echo of, mean over frames; ``ospa_all_mean_m`` against
-  every moving target.
+  every moving target; ``gospa_mean_m``: GOSPA (order 1, α = 2) against the targets seen, mean
+  over frames (not normalised by their number: a missed or false target costs ``c/2``).
 * ``track_breaks``: changes of the track a moving target is assigned to (OSPA's assignment,
   within the cut-off) from one frame to the next where it is assigned in both.
 """
@@ -79,6 +80,7 @@ def sensing_scores(res) -> dict:
         velocity_crlb_mps=_rms(tgt.crlb_velocity_mps),
         ospa_mean_m=float(res.ospa.ospa_m.mean()) if len(res.ospa) else None,
         ospa_all_mean_m=float(res.ospa.ospa_all_m.mean()) if len(res.ospa) else None,
+        gospa_mean_m=float(res.ospa.gospa_m.mean()) if len(res.ospa) else None,
         mean_confirmed_tracks=float(res.ospa.num_tracks.mean()) if len(res.ospa) else None,
         track_breaks=track_breaks(res.tracks, res.targets, info["ospa_cutoff_m"]),
     )

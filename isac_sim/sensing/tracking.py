@@ -6,8 +6,9 @@ detections of a frame can come from a list): a nearly-constant-velocity model pe
 gating at ``gate_probability``, global nearest neighbour assignment (``GNNWith2DAssignment``),
 tracks started by ``MultiMeasurementInitiator`` after ``confirm_hits`` detections and deleted
 after ``delete_after_misses`` frames without one. Each detection carries its own measurement
-model (its position covariance on the ground plane). OSPA (order 1, cut-off ``c``) is Stone
-Soup's ``OSPAMetric``.
+model (its position covariance on the ground plane). OSPA (order 1, cut-off ``c``) and GOSPA
+(order 1, ``α = 2``: localisation errors plus ``c/2`` per missed or false target, not averaged
+over the cardinality) are Stone Soup's ``OSPAMetric`` and ``GOSPAMetric``.
 """
 
 from __future__ import annotations
@@ -94,18 +95,38 @@ def track(frames: list[tuple[float, list[tuple[np.ndarray, np.ndarray]]]], cfg) 
     return out
 
 
+def _point_states(est_xy: np.ndarray, truth_xy: np.ndarray, t_s: float):
+    """Stone Soup states of two 2-D point sets at one time (for its OSPA / GOSPA metrics)."""
+    from stonesoup.types.state import State  # deferred: stonesoup
+
+    time = _time(t_s)
+    return ([State(np.asarray(p, float).reshape(2, 1), timestamp=time) for p in est_xy],
+            [State(np.asarray(p, float).reshape(2, 1), timestamp=time) for p in truth_xy])
+
+
 def ospa(est_xy: np.ndarray, truth_xy: np.ndarray, cutoff_m: float, t_s: float = 0.0) -> float:
     """Return the OSPA distance (order 1, cut-off ``cutoff_m`` [m]) between point sets
     ``est_xy (m, 2)`` and ``truth_xy (n, 2)`` [m] (Stone Soup's ``OSPAMetric``; 0 for two
     empty sets)."""
     from stonesoup.measures import Euclidean  # deferred: stonesoup
     from stonesoup.metricgenerator.ospametric import OSPAMetric  # deferred: stonesoup
-    from stonesoup.types.state import State  # deferred: stonesoup
 
     if len(est_xy) == 0 and len(truth_xy) == 0:
         return 0.0
-    time = _time(t_s)
     metric = OSPAMetric(c=cutoff_m, p=1, measure=Euclidean())
-    a = [State(np.asarray(p, float).reshape(2, 1), timestamp=time) for p in est_xy]
-    b = [State(np.asarray(p, float).reshape(2, 1), timestamp=time) for p in truth_xy]
-    return float(metric.compute_OSPA_distance(a, b).value)
+    return float(metric.compute_OSPA_distance(*_point_states(est_xy, truth_xy, t_s)).value)
+
+
+def gospa(est_xy: np.ndarray, truth_xy: np.ndarray, cutoff_m: float, t_s: float = 0.0) -> float:
+    """Return the GOSPA distance (order 1, ``α = 2``, cut-off ``cutoff_m`` [m]) between point sets
+    ``est_xy (m, 2)`` and ``truth_xy (n, 2)`` [m]: the assigned pairs' distances (each below the
+    cut-off) plus ``cutoff_m / 2`` per missed and per false target (Stone Soup's
+    ``GOSPAMetric``; 0 for two empty sets)."""
+    from stonesoup.measures import Euclidean  # deferred: stonesoup
+    from stonesoup.metricgenerator.ospametric import GOSPAMetric  # deferred: stonesoup
+
+    if len(est_xy) == 0 and len(truth_xy) == 0:
+        return 0.0
+    metric = GOSPAMetric(c=cutoff_m, p=1, measure=Euclidean())
+    return float(metric.compute_gospa_metric(*_point_states(est_xy, truth_xy, t_s))[0]
+                 .value["distance"])

@@ -31,7 +31,8 @@ def test_sensing_files_block_and_report(run):
               "plots/sensing_rd_map.png", "plots/sensing_tracks.png"):
         assert (d / f).is_file(), f
     m = json.loads((d / "metrics.json").read_text())["sensing"]
-    for key in ("detection_probability", "false_alarm_rate", "ospa_mean_m", "range_rmse_m",
+    for key in ("detection_probability", "false_alarm_rate", "ospa_mean_m", "gospa_mean_m",
+                "range_rmse_m",
                 "velocity_rmse_mps"):
         assert m[key] is not None, key
     assert "## Sensing" in (d / "report.md").read_text()

@@ -12,7 +12,7 @@ from isac_sim.sensing.estimate import estimate_path
 from isac_sim.sensing.geometry import position_covariance, target_position
 from isac_sim.sensing.radar import (SPEED_OF_LIGHT, RadarGrid, add_noise, echo_samples, hann,
                                     notch_bins, range_doppler, remove_static)
-from isac_sim.sensing.tracking import ospa, track
+from isac_sim.sensing.tracking import gospa, ospa, track
 from isac_sim.scenario import TrackerConfig
 
 GRID = RadarGrid(256, 1.5625e6, 32, 1e-4, 28e9)
@@ -106,6 +106,11 @@ def test_ospa_closed_form_and_tracker_follows_two_targets():
     # one missed target of two: (5 + c) / 2 with p = 1
     assert ospa(np.array([[0.0, 0.0]]), np.array([[3.0, 4.0], [50, 50]]), 10.0) == \
         pytest.approx(7.5)
+    # GOSPA (p = 1, alpha = 2): 5 m for the pair, c/2 for the missed one; one false one too
+    assert gospa(np.array([[0.0, 0.0]]), np.array([[3.0, 4.0], [50, 50]]), 10.0) == \
+        pytest.approx(5.0 + 5.0)
+    assert gospa(np.array([[0.0, 0.0], [-40, 0]]), np.array([[3.0, 4.0], [50, 50]]), 10.0) == \
+        pytest.approx(5.0 + 5.0 + 5.0)
     rng = np.random.default_rng(0)
     frames, truth = [], []
     for i in range(20):
