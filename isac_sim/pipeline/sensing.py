@@ -32,7 +32,8 @@ from scipy.optimize import linear_sum_assignment
 from ..comms.codebook import dft_codebook, element_coords
 from ..radio.link_budget import noise_power_dbm
 from ..radio.models import unit_vector
-from ..radio.trace import _orientation, _planar_array, bs_rotation, load_radio_scene
+from ..radio.trace import (_orientation, _planar_array, bs_rotation, element_positions_m,
+                           load_radio_scene)
 from ..sensing.cfar import ca_cfar, local_peaks
 from ..sensing.estimate import estimate_path
 from ..sensing.geometry import position_covariance, target_position
@@ -186,8 +187,9 @@ def sensing_stage(ctx: RunContext, radio: RadioResult) -> SensingResult | None:
                                   orientation=list(_orientation(R_tx))))
             scene.add(Receiver("radar-rx", position=[float(v) for v in rx_pos],
                                orientation=list(_orientation(R_rx))))
-            return (tx_bs, rx_bs, R_tx, R_rx, tx_pos, rx_pos, _el0(tx_bs.array, lam, R_tx),
-                    _el0(rx_bs.array, lam, R_rx))
+            return (tx_bs, rx_bs, R_tx, R_rx, tx_pos, rx_pos,
+                    element_positions_m(tx_bs.array, lam, R_tx)[0],
+                    element_positions_m(rx_bs.array, lam, R_rx)[0])
 
         def unplace():
             scene.remove("radar-tx")
@@ -326,13 +328,6 @@ def sensing_stage(ctx: RunContext, radio: RadioResult) -> SensingResult | None:
                 processing_s_per_frame=cost["processing_s"] / max(len(t_frames) * len(rad), 1))
     return SensingResult(traffic=traffic, targets=truth, detections=dets, echoes=echoes,
                          tracks=tracks, ospa=ospa_rows, rd_map=rd_map, info=info)
-
-
-def _el0(arr, wavelength: float, R: np.ndarray) -> np.ndarray:
-    """World offset [m] of a planar array's element 0 from its centre."""
-    y = -(arr.cols - 1) * arr.spacing_wavelengths / 2
-    z = (arr.rows - 1) * arr.spacing_wavelengths / 2
-    return R @ (np.array([0.0, y, z]) * wavelength)
 
 
 def _one_per_response(cells: list, grid: RadarGrid) -> list:

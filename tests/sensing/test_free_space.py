@@ -7,8 +7,8 @@ import pytest
 
 from isac_sim.comms.codebook import dft_codebook, element_coords
 from isac_sim.llvm import use_variant
-from isac_sim.pipeline.sensing import _echo_paths, _el0
-from isac_sim.radio.trace import _orientation, _planar_array, bs_rotation
+from isac_sim.pipeline.sensing import _echo_paths
+from isac_sim.radio.trace import _orientation, _planar_array, bs_rotation, element_positions_m
 from isac_sim.scenario import ArrayConfig, BaseStation
 from isac_sim.sensing.cfar import ca_cfar, local_peaks
 from isac_sim.sensing.estimate import estimate_path
@@ -43,7 +43,7 @@ def _solve(tx_pos, rx_pos, bs, velocity):
     tgt.velocity = [float(v) for v in velocity]
     paths = RCSSolver()(scene, max_depth=1, samples_per_sp=20_000, buffer_size_per_sp=2000,
                         seed=1)
-    el0 = _el0(bs.array, LAM, R)
+    el0 = element_positions_m(bs.array, LAM, R)[0]
     return _echo_paths(paths, LAM, el0, el0, TARGET[None, :2]), R
 
 
